@@ -4,22 +4,28 @@ published to depth and points received, resident memory over many frames.
 
 Two sources of taps:
 
-- ``--source publisher`` (default): this script publishes simulated 640x480 taps in
-  continuous-mode order (cross frames, a parallel frame every ``--parallel-every-s``) at
-  ``--rate`` Hz, each stamped with the time it is published, into a real processing_node
-  (and cloud_node with ``--cloud``) under a private roscore; it subscribes to
+- ``--source publisher`` (default): a publisher process of its own (this script with
+  ``--role publish``, standing in for the driver) publishes simulated 640x480 taps in
+  continuous-mode order at ``--rate`` cross frames per second, plus a parallel frame every
+  ``--parallel-every-s`` half a period after a cross frame, each stamped with the time it is
+  published, into a real processing_node (and cloud_node with ``--cloud``) under a private
+  roscore; this process, standing in for the consumers (navigation, rviz), subscribes to
   ``depth/image`` and ``depth/points``. Latency = arrival - stamp, i.e. taps published ->
-  depth (points) received, through two ROS hops.
+  depth (points) received, through two ROS hops and three processes, as on a robot.
 - ``--source driver``: the whole emulated system (sim.launch, continuous mode): the driver
   with the emulated MLX75027 (USB emulation, RAW12) and K10CR1. Latency here is measured
   from the capture stamp (device time of the first phase mapped to the host) and so also
   contains the sensor read-out and the driver.
 
+CPU: the processing node's user + system time over the measured frames (``/proc/PID/stat``)
+per frame and as a share of one core, next to the publisher's and this process's, so that a
+reader can see where the machine's cores went.
+
 Memory: the processing node's VmRSS (``/proc/PID/status``) is sampled every second; the
 figure is the growth between the first and the last tenth of the run after a warm-up, and
 a least-squares slope in MB per 1000 frames.
 
-    python bench/bench_ros.py                          # 2000 frames at 30 Hz
+    python bench/bench_ros.py                          # 2000 cross frames at 30 Hz
     python bench/bench_ros.py --frames 10000           # the memory run
     python bench/bench_ros.py --source driver --seconds 30
 
@@ -29,6 +35,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
+import struct
 import sys
 import threading
 import time
@@ -61,20 +69,31 @@ def node_pid(master, name: str) -> int:
 
 
 class Arrivals:
-    """Arrival wall time and header stamp of every message of a topic."""
+    """Arrival wall time and header stamp of every message of a topic.
 
-    def __init__(self, topic, msg_type):
+    Subscribed as ``rospy.AnyMsg``: a message counts as received when all its bytes have
+    arrived; the stamp is read from the serialized header (seq, secs, nsecs: the first
+    12 bytes of every stamped message). Deserializing the 5 MB clouds would add the
+    consumer's own Python copying (about as much again) to what is measured, and take
+    CPU from the node on this small machine; a C++ consumer (rviz, a planner) does not pay
+    it. ``sizes`` keeps each message's length as a check that it was complete.
+    """
+
+    def __init__(self, topic, msg_type=None):
         import rospy
-        self.t, self.stamp = [], []
+        self.t, self.stamp, self.sizes = [], [], []
         self._lock = threading.Lock()
-        self.sub = rospy.Subscriber(topic, msg_type, self._cb, queue_size=5,
-                                    buff_size=1 << 27, tcp_nodelay=True)
+        from politof_node.ros.conversions import RECV_BUFF_SIZE
+        self.sub = rospy.Subscriber(topic, rospy.AnyMsg, self._cb, queue_size=5,
+                                    buff_size=RECV_BUFF_SIZE, tcp_nodelay=True)
 
     def _cb(self, m):
         now = time.time()
+        _, secs, nsecs = struct.unpack_from("<3I", m._buff, 0)
         with self._lock:
             self.t.append(now)
-            self.stamp.append(m.header.stamp.to_sec())
+            self.stamp.append(secs + 1e-9 * nsecs)
+            self.sizes.append(len(m._buff))
 
     def snapshot(self):
         with self._lock:
@@ -119,88 +138,161 @@ def memory_figures(samples, warmup_frames):
                 growth_mb=end - start, slope_mb_per_1000=slope, samples=len(s))
 
 
-def run_publisher(args, master):
+def cpu_s(pid: int) -> float:
+    """User + system CPU time [s] of a process so far."""
+    with open(f"/proc/{pid}/stat") as fh:
+        f = fh.read().rsplit(")", 1)[1].split()
+    return (int(f[11]) + int(f[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def node_config_args(args, master) -> dict:
+    """Launch arguments for ``--set key=value``: the processing node's YAML with those keys
+    replaced, written next to the master's logs."""
+    if not args.set:
+        return {}
+    import yaml
+    cfg = yaml.safe_load((REPO / "config" / "processing_node.yaml").read_text())
+    for kv in args.set:
+        key, _, value = kv.partition("=")
+        if key not in cfg:
+            raise SystemExit(f"--set {kv}: not a processing node parameter "
+                             f"(config/processing_node.yaml: {', '.join(cfg)})")
+        cfg[key] = yaml.safe_load(value)
+    path = master.home / "processing_node.yaml"
+    path.write_text(yaml.safe_dump(cfg))
+    print("processing node parameters changed: " + ", ".join(args.set), flush=True)
+    return {"processing_node_config": str(path)}
+
+
+def publish_role(args) -> int:
+    """``--role publish``: the taps source in a process of its own. Renders the captures,
+    waits for the processing node, publishes, then prints one JSON line of figures."""
     import rospy
-    from sensor_msgs.msg import Image, PointCloud2
     from politof_node.msg import PolarTaps
     from politof_node.ros.taps import capture_msgs
     from politof_node.sim import World
 
-    print(f"rendering {args.distinct} simulated {args.width}x{args.height} captures ...",
-          flush=True)
+    rospy.init_node("bench_publisher", anonymous=False, disable_signals=True)
     world = World.from_params(scene=args.scene, fog=args.fog, width=args.width,
                               height=args.height, seed=0)
     pairs = [capture_msgs(world.capture(), rospy.Time(0)) for _ in range(args.distinct)]
+    pub = rospy.Publisher("/bench/taps", PolarTaps, queue_size=2, tcp_nodelay=True)
+    deadline = time.monotonic() + 60
+    while pub.get_num_connections() < 1:
+        if time.monotonic() > deadline:
+            print(json.dumps(dict(error="processing node never subscribed")), flush=True)
+            return 1
+        time.sleep(0.1)
+    time.sleep(0.5)
+    period = 1.0 / args.rate if args.rate > 0 else 0.0
+    seq = published = parallels = 0
+    last_parallel = -1e9
+    c0, t_start = time.process_time(), time.monotonic()
+    next_t = t_start
+
+    def send(msg):
+        nonlocal seq
+        msg.header.stamp = rospy.Time.now()
+        msg.seq_id = seq
+        pub.publish(msg)
+        seq += 1
+
+    while published < args.frames:
+        send(pairs[seq % len(pairs)][0])                       # a cross frame
+        published += 1
+        now = time.monotonic()
+        if now - last_parallel >= args.parallel_every_s:       # a parallel refresh, between
+            last_parallel = now                                # two cross frames
+            time.sleep(period / 2)
+            send(pairs[seq % len(pairs)][1])
+            parallels += 1
+        if period:
+            next_t += period
+            sl = next_t - time.monotonic()
+            if sl > 0:
+                time.sleep(sl)
+            else:
+                next_t = time.monotonic()
+    t_end = time.monotonic()
+    print(json.dumps(dict(cross_published=published, parallel_published=parallels,
+                          seconds=t_end - t_start, cpu_s=time.process_time() - c0)),
+          flush=True)
+    time.sleep(1.0)                      # let the last messages leave before the sockets go
+    return 0
+
+
+def run_publisher(args, master):
+    import subprocess
+    from sensor_msgs.msg import Image, PointCloud2
+
     launch = Launch(master, "politof.launch", ns="bench", driver="false",
-                    cloud=str(args.cloud).lower()).start()
+                    cloud=str(args.cloud).lower(),
+                    **node_config_args(args, master)).start()
+    pub_proc = None
     try:
-        pub = rospy.Publisher("/bench/taps", PolarTaps, queue_size=2, tcp_nodelay=True)
         depth = Arrivals("/bench/depth/image", Image)
         points = Arrivals("/bench/depth/points", PointCloud2)
         diag = LastDiagnostics("bench/processing: processing")
         deadline = time.monotonic() + 60
-        while pub.get_num_connections() < 1 or depth.sub.get_num_connections() < 1 \
-                or points.sub.get_num_connections() < 1:
+        while depth.sub.get_num_connections() < 1 or points.sub.get_num_connections() < 1:
             if time.monotonic() > deadline or not launch.alive():
                 raise RuntimeError("processing node did not come up:\n" + launch.output()[-2000:])
             time.sleep(0.1)
         pid = node_pid(master, "/bench/processing")
-        mem = []
-        published = 0
-        period = 1.0 / args.rate if args.rate > 0 else 0.0
-        t_start = time.monotonic()
-        next_t = t_start
-        last_parallel = -1e9
-        last_mem = 0.0
-        seq = 0
-        print(f"publishing {args.frames} frames at {args.rate:g} Hz "
+        print(f"rendering {args.distinct} simulated {args.width}x{args.height} captures in the "
+              f"publisher process; then {args.frames} cross frames at {args.rate:g} Hz "
               f"(a parallel frame every {args.parallel_every_s:g} s) ...", flush=True)
-        while published < args.frames:
-            now = time.monotonic()
-            if now - last_parallel >= args.parallel_every_s:
-                msg = pairs[seq % len(pairs)][1]
-                last_parallel = now
-                is_cross = False
-            else:
-                msg = pairs[seq % len(pairs)][0]
-                is_cross = True
-            msg.header.stamp = rospy.Time.now()
-            msg.seq_id = seq
-            pub.publish(msg)
-            seq += 1
-            if is_cross:
-                published += 1
-            if now - last_mem >= 1.0:
-                mem.append((published, rss_mb(pid)))
-                last_mem = now
-                if published and published % 1000 < args.rate:
-                    pass
-            if period:
-                next_t += period
-                sl = next_t - time.monotonic()
-                if sl > 0:
-                    time.sleep(sl)
-                else:
-                    next_t = time.monotonic()
-        t_end = time.monotonic()
+        cmd = [sys.executable, str(Path(__file__).resolve()), "--role", "publish",
+               "--frames", str(args.frames), "--rate", str(args.rate),
+               "--width", str(args.width), "--height", str(args.height),
+               "--scene", str(args.scene), "--fog", args.fog, "--distinct", str(args.distinct),
+               "--parallel-every-s", str(args.parallel_every_s)]
+        pub_proc = subprocess.Popen(cmd, env=master.env, stdout=subprocess.PIPE, text=True)
+        # CPU is counted from the warm-up'th depth frame to the end
+        mem, mark0 = [], None
+        while pub_proc.poll() is None:
+            n = len(depth.t)
+            mem.append((n, rss_mb(pid)))
+            if mark0 is None and n >= args.warmup:
+                mark0 = (n, cpu_s(pid), time.process_time(), time.monotonic())
+            time.sleep(1.0)
+        out = pub_proc.stdout.read().strip().splitlines()
+        pub_fig = json.loads(out[-1]) if out else {}
+        if "error" in pub_fig or pub_proc.returncode:
+            raise RuntimeError(f"publisher: {pub_fig.get('error', pub_proc.returncode)}")
         time.sleep(1.0)
-        mem.append((published, rss_mb(pid)))
+        mem.append((len(depth.t), rss_mb(pid)))
+        mark1 = (len(depth.t), cpu_s(pid), time.process_time(), time.monotonic())
         td, sd = depth.snapshot()
         tp, sp = points.snapshot()
     finally:
+        if pub_proc is not None and pub_proc.poll() is None:
+            pub_proc.kill()
         launch.stop()
-    warm = min(args.warmup, published // 5)
-    n_warm_t = t_start + warm * (period or 0)
-    sel = td >= n_warm_t
+    warm = min(args.warmup, td.size // 5)
+    sel = np.arange(td.size) >= warm
+    t_warm = td[warm] if td.size > warm else np.inf
     dur = max(td[sel][-1] - td[sel][0], 1e-9) if sel.sum() > 1 else float("nan")
+    cpu = dict(publisher_ms_per_frame=1000 * pub_fig["cpu_s"] / pub_fig["cross_published"],
+               publisher_core_share=pub_fig["cpu_s"] / pub_fig["seconds"])
+    if mark0 is not None and mark1[0] > mark0[0]:
+        frames, wall = mark1[0] - mark0[0], mark1[3] - mark0[3]
+        cpu.update(node_ms_per_frame=1000 * (mark1[1] - mark0[1]) / frames,
+                   node_core_share=(mark1[1] - mark0[1]) / wall,
+                   consumer_ms_per_frame=1000 * (mark1[2] - mark0[2]) / frames,
+                   consumer_core_share=(mark1[2] - mark0[2]) / wall)
     res = dict(source="publisher", width=args.width, height=args.height,
-               rate_published_hz=published / (t_end - t_start), cross_published=published,
+               rate_published_hz=pub_fig["cross_published"] / pub_fig["seconds"],
+               cross_published=pub_fig["cross_published"],
+               parallel_published=pub_fig["parallel_published"],
                depth_received=int(td.size), points_received=int(tp.size),
                depth_rate_hz=float((sel.sum() - 1) / dur) if sel.sum() > 1 else float("nan"),
                latency_depth_ms=percentiles_ms((td - sd)[sel]),
-               latency_points_ms=percentiles_ms((tp - sp)[tp >= n_warm_t]),
+               latency_points_ms=percentiles_ms((tp - sp)[tp >= t_warm]),
                memory=memory_figures(mem, warm), memory_samples=mem,
-               node_diagnostics=diag.values)
+               node_diagnostics=diag.values, cpu=cpu,
+               message_mb={"depth/image": float(np.median(depth.sizes or [0])) / 1e6,
+                           "depth/points": float(np.median(points.sizes or [0])) / 1e6})
     return res
 
 
@@ -248,10 +340,12 @@ def report(res):
     print(f"source: {res['source']}, {res['width']}x{res['height']}")
     if res["source"] == "publisher":
         print(f"published cross frames: {res['cross_published']} at "
-              f"{res['rate_published_hz']:.1f} Hz")
+              f"{res['rate_published_hz']:.1f} Hz, and {res['parallel_published']} parallel")
     print(f"sustained depth rate: {res['depth_rate_hz']:.1f} Hz"
           + (f" (streaming between parallel refreshes: {res['depth_rate_streaming_hz']:.1f} Hz)"
              if "depth_rate_streaming_hz" in res else ""))
+    if "message_mb" in res:
+        print("message sizes: " + ", ".join(f"{k} {v:.2f} MB" for k, v in res["message_mb"].items()))
     for k, name in (("latency_depth_ms", "depth"), ("latency_points_ms", "points")):
         L = res[k]
         print(f"latency taps -> {name} received: p50 {L['p50']:.1f} ms, p90 {L['p90']:.1f} ms, "
@@ -260,6 +354,14 @@ def report(res):
     print(f"processing node RSS: {m['start_mb']:.1f} MB -> {m['end_mb']:.1f} MB (max "
           f"{m['max_mb']:.1f}), growth {m['growth_mb']:+.1f} MB, slope "
           f"{m['slope_mb_per_1000']:+.2f} MB per 1000 frames ({m['samples']} samples)")
+    c = res.get("cpu") or {}
+    if "node_ms_per_frame" in c:
+        print(f"CPU per cross frame: processing node {c['node_ms_per_frame']:.1f} ms "
+              f"({100 * c['node_core_share']:.0f} % of a core), publisher "
+              f"{c['publisher_ms_per_frame']:.1f} ms ({100 * c['publisher_core_share']:.0f} %), "
+              f"consumer {c['consumer_ms_per_frame']:.1f} ms "
+              f"({100 * c['consumer_core_share']:.0f} %); {os.cpu_count()} cores, load "
+              f"average {os.getloadavg()[0]:.2f}")
     d = res.get("node_diagnostics") or {}
     if d:
         print("processing node's own figures: " + ", ".join(
@@ -283,8 +385,15 @@ def main(argv=None) -> int:
     p.add_argument("--parallel-every-s", type=float, default=5.0)
     p.add_argument("--warmup", type=int, default=100, help="frames before measuring")
     p.add_argument("--cloud", action="store_true", help="also run cloud_node")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="a processing node parameter for this run (repeatable), e.g. "
+                        "--set gil_switch_interval_s=0.005")
     p.add_argument("--json", help="write the figures to this file")
+    p.add_argument("--role", choices=("bench", "publish"), default="bench",
+                   help=argparse.SUPPRESS)
     args = p.parse_args(argv)
+    if args.role == "publish":
+        return publish_role(args)
     with RosMaster() as master:
         init_test_node(master, "bench")
         run = run_publisher if args.source == "publisher" else run_driver

@@ -4,7 +4,10 @@ method: polarimetric          # or a baseline: cross, parallel, conventional, ..
 angle_tolerance_deg: 1.0      # angles within this of 0 / 90 deg (mod 180) are parallel / cross
 max_pair_gap_s: 60.0          # parallel and cross frames further apart are not paired [s]
 publish_without_state: false  # plain cross depth before the first parallel frame
+state_lag_s: 0.1              # a new state (computed in the background) is used for frames
+                              # stamped this long after its pair; 0: in line [s]
 expected_rate_hz: 0.0         # depth rate the diagnostics check against (0: no check)
 max_latency_s: 0.05           # diagnostics WARN above this p99 stamp-to-publish time [s]
 queue_size: 4                 # subscriber queue [messages]
 publish_thread: false         # send the outputs of frame n while computing frame n + 1
+gil_switch_interval_s: 0.001  # sys.setswitchinterval: the worker yields the interpreter sooner [s]

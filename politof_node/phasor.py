@@ -86,13 +86,13 @@ def phasor_from_taps(taps, ambient, calib: Calibration):
 def frame_from_taps(taps, ambient, calib: Calibration) -> Frame:
     """:class:`Frame` of one polarizer state from taps (4, H, W) and ambient (H, W) [DN]."""
     re, im, s = phasor_parts(taps, ambient, calib)
-    t = np.asarray(taps, dtype=np.float32)
-    if t.ndim == 3 and t.shape[0] == 4:
+    t = np.asarray(taps)        # compared as they came (uint16 DN): no second float copy
+    if t.ndim == 3 and t.shape[0] == 4 and t.dtype in (np.uint16, np.float32):
         import cv2
         top = cv2.max(cv2.max(t[0], t[1]), cv2.max(t[2], t[3]))
     else:
         top = np.max(t, axis=-3)
-    sat = top >= np.float32(calib.saturation_dn)
+    sat = top >= calib.saturation_dn
     return Frame(re=re, im=im, s=s, saturated=sat)
 
 

@@ -131,9 +131,10 @@ class CloudNode:
         self.updater.add("cloud filter", self._diag)
         threading.Thread(target=self._work, name="cloud", daemon=True).start()
         threading.Thread(target=self._diag_loop, name="diagnostics", daemon=True).start()
+        from .conversions import RECV_BUFF_SIZE
         self.sub = rospy.Subscriber("depth/points", PointCloud2,
                                     lambda m: self.slots.put("cloud", m), queue_size=2,
-                                    buff_size=1 << 26, tcp_nodelay=True)
+                                    buff_size=RECV_BUFF_SIZE, tcp_nodelay=True)
         rospy.on_shutdown(self._shutdown)
 
     def _work(self) -> None:

@@ -27,6 +27,13 @@ from std_msgs.msg import Header
 
 from ..units import depth_m_to_mm_u16
 
+#: ``buff_size`` of the subscribers to frame-sized topics. rospy allocates this many bytes for
+#: every ``recv`` of the connection, so a buffer far larger than a message costs CPU in
+#: allocation alone; a message larger than it is simply read in more calls. Measured with
+#: 4.9 MB clouds at 30 Hz over loopback (receiver CPU per message): 4.8 ms at 4 MiB, 7.6 ms
+#: at 8 MiB, 5.9 ms at 64 MiB, 5.3 ms at 2 MiB.
+RECV_BUFF_SIZE = 1 << 22
+
 #: encoding -> (numpy dtype, channels)
 ENCODINGS: Dict[str, Tuple[np.dtype, int]] = {
     "32FC1": (np.dtype(np.float32), 1),

@@ -157,8 +157,9 @@ class Collector:
         self.keep = keep
         self.predicate = predicate
         self._cond = threading.Condition()
+        from .conversions import RECV_BUFF_SIZE
         self.sub = rospy.Subscriber(topic, msg_type, self._cb, queue_size=50,
-                                    buff_size=1 << 26, tcp_nodelay=True)
+                                    buff_size=RECV_BUFF_SIZE, tcp_nodelay=True)
 
     def _cb(self, msg):
         t = time.monotonic()

@@ -56,8 +56,9 @@ class _Listener:
         self.keep_period_s = 0.0
         self._last_kept = -1e18
         self._lock = threading.Lock()
+        from .conversions import RECV_BUFF_SIZE
         self.sub = rospy.Subscriber(topic, msg_type, self._cb, queue_size=5,
-                                    buff_size=1 << 27, tcp_nodelay=True)
+                                    buff_size=RECV_BUFF_SIZE, tcp_nodelay=True)
 
     def _cb(self, m):
         with self._lock:

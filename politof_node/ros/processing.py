@@ -12,6 +12,17 @@ Frames arrive one at a time, each a parallel (0 deg) or cross (90 deg) capture
   descattered as soon as the first state exists, so the first pair's cross frame gets its
   own pair's state.
 
+A new state costs several times a cross frame (the state, then per-pixel psi and R for a
+fresh :class:`~politof_node.estimator.Descatterer`), so it need not hold up the stream:
+with ``state_lag_s`` > 0 it takes effect for the cross frames stamped at least
+``state_lag_s`` after the pair's newer frame (and always for the pair's own cross frame,
+and for any frame when there is no older state to use); until then cross frames are
+descattered with the previous state. Which frames get which state depends only on the
+frames' stamps and order, never on how long the computation took, so an ``executor``
+(e.g. a one-thread ``ThreadPoolExecutor``) can compute the state in the background and the
+results stay bit-identical with and without it. ``state_lag_s = 0``: the state applies from
+the frame that completes the pair on.
+
 Each parallel frame is used once. A pair is refused when the two frames differ in geometry
 (size, intrinsics, source offset, frequency) or lie more than ``max_pair_gap_s`` apart.
 The order of results depends only on the order of the frames, so the same frames (a bag)
@@ -111,6 +122,18 @@ class StateOutput:
 
 
 @dataclass
+class _PendingState:
+    """A pair whose state is being computed (``result``: a Future, or the finished
+    ``(state, descatterer, dehazed)`` when computed in line); it takes effect for frames
+    stamped at or after ``effective``."""
+
+    parallel: "_Held"
+    cross: "_Held"
+    effective: float
+    result: Any
+
+
+@dataclass
 class _Held:
     frame: DecodedTaps
     geometry: Geometry
@@ -129,7 +152,13 @@ class ProcessingCore:
     """
 
     def __init__(self, calib: Calibration, settings: Settings, method: str = "polarimetric",
-                 max_pair_gap_s: float = 60.0, publish_without_state: bool = False):
+                 max_pair_gap_s: float = 60.0, publish_without_state: bool = False,
+                 state_lag_s: float = 0.0, executor=None):
+        if not state_lag_s >= 0:
+            raise ValueError(f"state_lag_s: must be >= 0, got {state_lag_s}")
+        self.state_lag_s = float(state_lag_s)
+        self.executor = executor
+        self._pending: Optional[_PendingState] = None
         self.calib = calib
         self.settings = settings
         self.method = method
@@ -172,20 +201,39 @@ class ProcessingCore:
                 and abs(p.frame.stamp - c.frame.stamp) <= self.max_pair_gap_s)
 
     # -- the state -------------------------------------------------------------------------
-    def _new_state(self, p: _Held, c: _Held, wants: Set[str]) -> StateOutput:
+    def _compute_state(self, p: _Held, c: _Held, want_dehazed: bool):
+        """(state, descatterer armed with it or None, dehazed image or None); touches no
+        attribute the stream uses, so it may run in another thread."""
         st = estimate_state(p.phasors, c.phasors, c.geometry, c.calib, self.settings,
                             stamp=c.frame.stamp)
-        p.used = True
-        self.state = st
-        self._state_geometry = c.geometry
-        d = self._descatterers.get(id(c.geometry))
-        if d is not None:
+        d = None
+        if self.method == "polarimetric":
+            d = Descatterer(c.geometry, self.calib, self.settings)
             d.set_state(st)
+        return st, d, (self._dehaze(p, c) if want_dehazed else None)
+
+    def _start_pair(self, p: _Held, c: _Held, wants: Set[str]) -> None:
+        p.used = True
+        args = (p, c, "dehazed" in wants)
+        res = (self.executor.submit(self._compute_state, *args) if self.executor is not None
+               else self._compute_state(*args))
+        self._pending = _PendingState(parallel=p, cross=c, result=res,
+                                      effective=max(p.frame.stamp, c.frame.stamp)
+                                      + self.state_lag_s)
+
+    def _adopt(self) -> StateOutput:
+        """Make the pending state the current one (waiting for it if need be)."""
+        job, self._pending = self._pending, None
+        res = job.result
+        st, d, dehazed = res.result() if hasattr(res, "result") else res
+        g = job.cross.geometry
+        self.state = st
+        self._state_geometry = g
+        if d is not None:
+            self._descatterers = {id(g): d}
         self.counts["pairs"] += 1
-        out = StateOutput(state=st, parallel=p.frame, cross=c.frame)
-        if "dehazed" in wants:
-            out.dehazed = self._dehaze(p, c)
-        return out
+        return StateOutput(state=st, parallel=job.parallel.frame, cross=job.cross.frame,
+                           dehazed=dehazed)
 
     def _dehaze(self, p: _Held, c: _Held) -> Optional[np.ndarray]:
         from ..dehaze import dehaze
@@ -256,11 +304,17 @@ class ProcessingCore:
         """Feed one frame; returns the outputs it triggers (see the class docstring)."""
         out: List[Any] = []
         h = self._hold(f)
+        if self._pending is not None and f.stamp >= self._pending.effective:
+            out.append(self._adopt())
         if f.kind == "parallel":
             self._parallel = h
             c = self._cross
             if c is not None and self._pairable(h, c):
-                out.append(self._new_state(h, c, wants))
+                if self._pending is not None:            # one pair at a time, in order
+                    out.append(self._adopt())
+                self._start_pair(h, c, wants)
+                if not c.used or f.stamp >= self._pending.effective:
+                    out.append(self._adopt())
                 if not c.used:
                     co = self._cross_output(c, wants)
                     if co is not None:
@@ -275,8 +329,14 @@ class ProcessingCore:
         self._cross = h
         p = self._parallel
         if p is not None and not p.used and self._pairable(p, h):
-            # the parallel frame came first (a bag starting on it, or the 'list' mode order)
-            out.append(self._new_state(p, h, wants))
+            # the parallel frame came first (a bag starting on it, or the 'list' mode order):
+            # this frame is the pair's own cross frame and gets the pair's state
+            if self._pending is not None:
+                out.append(self._adopt())
+            self._start_pair(p, h, wants)
+            out.append(self._adopt())
+        if self._pending is not None and not self._has_state_for(h.geometry):
+            out.append(self._adopt())                    # no older state to use meanwhile
         if (self._has_state_for(h.geometry) or self.publish_without_state
                 or self.method != "polarimetric"):
             co = self._cross_output(h, wants)

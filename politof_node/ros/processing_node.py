@@ -25,6 +25,12 @@ Parameters (private, ``~name``):
                                          not paired
   ``publish_without_state`` (bool, false) publish plain cross-polarized depth before the
                                          first parallel frame (default: wait for it)
+  ``state_lag_s`` (float, 0.1)            a new scattering state is computed in a background
+                                         thread and used for the cross frames stamped at
+                                         least this long after its pair (earlier ones keep
+                                         the previous state); the rule depends on stamps
+                                         only, so a replayed bag gives the same bits. 0: in
+                                         line, from the next frame on
   ``expected_rate_hz`` (float, 0.0)      depth rate the diagnostics check against (0: none)
   ``max_latency_s`` (float, 0.05)        diagnostics WARN above this p99 stamp-to-publish time
   ``queue_size`` (int, 4)                subscriber queue (messages waiting for the callback)
@@ -32,6 +38,11 @@ Parameters (private, ``~name``):
                                          thread while the next one is computed (helps with
                                          idle cores; on a busy machine the two threads
                                          contend for the GIL during the message copies)
+  ``gil_switch_interval_s`` (float, 0.001) Python's switch interval (``sys.setswitchinterval``):
+                                         how long the worker may keep the interpreter
+                                         while the receiving and sending threads wait
+                                         (Python's default is 0.005; bench/bench_ros.py
+                                         measures both, docs/ROS.md)
   ``diagnostic_period`` (float, 1.0)     diagnostic_updater's publishing period [s]
 
 Subscribes:
@@ -58,6 +69,7 @@ frame id):
 from __future__ import annotations
 
 import math
+import sys
 import threading
 import time
 from dataclasses import dataclass, field
@@ -84,10 +96,12 @@ class ProcessingNodeConfig:
     angle_tolerance_deg: float = 1.0
     max_pair_gap_s: float = 60.0
     publish_without_state: bool = False
+    state_lag_s: float = 0.1
     expected_rate_hz: float = 0.0
     max_latency_s: float = 0.05
     queue_size: int = 4
     publish_thread: bool = False
+    gil_switch_interval_s: float = 0.001
 
 
 def load_processing_config(cfg: ProcessingNodeConfig):
@@ -113,8 +127,14 @@ class ProcessingNode:
         from .taps import REASONS
 
         self.cfg = cfg
+        self._state_executor = None
+        if cfg.state_lag_s > 0:
+            from concurrent.futures import ThreadPoolExecutor
+            self._state_executor = ThreadPoolExecutor(max_workers=1,
+                                                      thread_name_prefix="state")
         self.core = ProcessingCore(calib, settings, cfg.method, cfg.max_pair_gap_s,
-                                   cfg.publish_without_state)
+                                   cfg.publish_without_state, cfg.state_lag_s,
+                                   self._state_executor)
         self.slots = LatestSlots(["parallel", "cross"])
         self.malformed = Counts(REASONS + ("processing_error",))
         self.rate_in = RateMeter()
@@ -157,8 +177,9 @@ class ProcessingNode:
         self._diag_thread = threading.Thread(target=self._diag_loop, name="diagnostics",
                                              daemon=True)
         self._diag_thread.start()
+        from .conversions import RECV_BUFF_SIZE
         self.sub = rospy.Subscriber("taps", PolarTaps, self._on_taps,
-                                    queue_size=cfg.queue_size, buff_size=1 << 26,
+                                    queue_size=cfg.queue_size, buff_size=RECV_BUFF_SIZE,
                                     tcp_nodelay=True)
         rospy.on_shutdown(self.shutdown)
 
@@ -388,6 +409,8 @@ class ProcessingNode:
     def shutdown(self) -> None:
         self._stop.set()
         self.slots.close()
+        if self._state_executor is not None:
+            self._state_executor.shutdown(wait=False)
 
 
 def main(argv=None) -> int:
@@ -397,6 +420,9 @@ def main(argv=None) -> int:
     try:
         cfg = config_from_params(ProcessingNodeConfig)
         calib, settings = load_processing_config(cfg)
+        if not cfg.gil_switch_interval_s > 0:
+            raise ConfigError("gil_switch_interval_s: must be > 0")
+        sys.setswitchinterval(cfg.gil_switch_interval_s)
         node = ProcessingNode(cfg, calib, settings)
     except (ConfigError, ValueError) as e:
         rospy.logfatal(f"processing_node: {e}")

@@ -82,6 +82,46 @@ def test_same_frames_same_bits(caps):
     assert all(np.array_equal(x, y, equal_nan=True) for x, y in zip(a, b)) and len(a) == 4
 
 
+def _lagged_run(caps, executor):
+    core = ProcessingCore(load_calibration(), load_settings(), state_lag_s=0.6,
+                          executor=executor)
+    return [o for f in stream(caps) for o in core.process(f, ALL)]
+
+
+def test_lagged_state_applies_by_stamp_not_by_compute_time(caps):
+    from concurrent.futures import ThreadPoolExecutor
+    inline = _lagged_run(caps, None)
+    with ThreadPoolExecutor(max_workers=1) as ex:
+        threaded = _lagged_run(caps, ex)
+    for res in (inline, threaded):
+        crosses = [o for o in res if isinstance(o, CrossOutput)]
+        states = [o for o in res if isinstance(o, StateOutput)]
+        # frames 0.5 s apart, lag 0.6 s: the first pair's cross frame gets its own state
+        # (there is no older one); the pair completed at 11.5 s takes effect from 12.1 s,
+        # so the cross frame of 12.0 s still uses the first state, that of 13.0 s the second
+        assert len(crosses) == 4 and len(states) == 3
+        assert [c.state for c in crosses] == [states[0].state] * 3 + [states[1].state]
+        assert [s.parallel.stamp for s in states] == [10.5, 11.5, 12.5]
+    for a, b in zip(inline, threaded):
+        assert type(a) is type(b)
+        if isinstance(a, CrossOutput):
+            for k in a.images:
+                assert np.array_equal(a.images[k], b.images[k], equal_nan=True), k
+        else:
+            assert a.state.sigma == b.state.sigma
+
+
+def test_lagged_state_differs_from_immediate(caps):
+    # the lag is not a no-op: the cross frame of 12.0 s is descattered with another state
+    core = ProcessingCore(load_calibration(), load_settings())
+    now = [o for f in stream(caps) for o in core.process(f, {"depth"})
+           if isinstance(o, CrossOutput)]
+    lag = [o for o in _lagged_run(caps, None) if isinstance(o, CrossOutput)]
+    assert now[2].state is not None and now[2].state.sigma != lag[2].state.sigma
+    assert not np.array_equal(now[2].images["depth"], lag[2].images["depth"], equal_nan=True)
+    assert np.array_equal(now[0].images["depth"], lag[0].images["depth"], equal_nan=True)
+
+
 def test_no_work_without_listeners(caps):
     core = ProcessingCore(load_calibration(), load_settings())
     res = [o for f in stream(caps[:2]) for o in core.process(f, set())]
