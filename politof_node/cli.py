@@ -252,7 +252,9 @@ def build_parser() -> argparse.ArgumentParser:
     sub = ap.add_subparsers(dest="command", required=True)
 
     def common_config(p):
-        p.add_argument("--config", default=None, help="calibration YAML (default config/calibration.yaml)")
+        p.add_argument("--config", "--calibration", dest="config", default=None,
+                       help="calibration YAML (default config/calibration.yaml); its k0_in_fog "
+                            "and forward_delay_* fields feed the robust* methods")
         p.add_argument("--settings", default=None, help="estimator YAML (default config/processing.yaml)")
 
     def sim_args(p):

@@ -7,6 +7,7 @@ directly. ``config/calibration.yaml`` and ``config/processing.yaml`` are the def
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Optional
@@ -60,6 +61,14 @@ class Calibration:
     #: residual path error [m] against measured path [m] ("wiggling"), as two equal lists
     wiggle_path_m: list = field(default_factory=list)
     wiggle_error_m: list = field(default_factory=list)
+    #: amplitude/offset ratio of target light in the foggy chamber, used by the robust
+    #: estimator's eq. (16) instead of k0 (None: k0); calibrated (politof_node.robust.calibrate)
+    k0_in_fog: Optional[float] = None
+    #: the robust estimator's forward-scatter delay table: path bias [m]
+    #: ``sum_k c_k tau^k`` (coefficients c_1..c_n) of the target path's optical depth tau,
+    #: held at its value at ``forward_delay_tau_max`` beyond it (empty: no correction)
+    forward_delay_coeffs_m: list = field(default_factory=list)
+    forward_delay_tau_max: float = 0.0
 
     def __post_init__(self):
         if isinstance(self.fog_start, dict):
@@ -82,6 +91,33 @@ class Calibration:
         self.light_offset_m = [float(v) for v in self.light_offset_m]
         if len(self.wiggle_path_m) != len(self.wiggle_error_m):
             raise ConfigError("wiggle_path_m and wiggle_error_m must have the same length")
+        if self.k0_in_fog is not None:
+            self.k0_in_fog = _number("k0_in_fog", self.k0_in_fog)
+            if not 0 < self.k0_in_fog <= 1.5:
+                raise ConfigError(f"k0_in_fog: must be in (0, 1.5] or null, got "
+                                  f"{self.k0_in_fog}")
+        if not isinstance(self.forward_delay_coeffs_m, (list, tuple)):
+            raise ConfigError("forward_delay_coeffs_m: expected a list of coefficients [m] "
+                              f"(empty: no correction), got {self.forward_delay_coeffs_m!r}")
+        self.forward_delay_coeffs_m = [_number("forward_delay_coeffs_m", c)
+                                       for c in self.forward_delay_coeffs_m]
+        self.forward_delay_tau_max = _number("forward_delay_tau_max", self.forward_delay_tau_max)
+        if not self.forward_delay_tau_max >= 0:
+            raise ConfigError(f"forward_delay_tau_max: must be >= 0, got "
+                              f"{self.forward_delay_tau_max}")
+
+
+def _number(name: str, v) -> float:
+    """``v`` as a finite float, else a ConfigError naming ``name``."""
+    if isinstance(v, bool):
+        raise ConfigError(f"{name}: expected a number, got {v!r}")
+    try:
+        x = float(v)
+    except (TypeError, ValueError):
+        raise ConfigError(f"{name}: expected a number, got {v!r}") from None
+    if not math.isfinite(x):
+        raise ConfigError(f"{name}: must be finite, got {v!r}")
+    return x
 
 
 @dataclass

@@ -8,6 +8,7 @@ captures (docs/CALIBRATION.md has the procedures, the captures each needs and th
     politof calibrate fog-geometry --start 0.30 --end 1.0 --out calibration.yaml
     politof calibrate alpha fog*.npz --reference ref*.npz --out calibration.yaml
     politof calibrate polarizer-zero sweep.npz --out calibration.yaml
+    politof calibrate robust fog*.npz --reference ref*.npz --out calibration.yaml
 
 Each procedure reads the calibration the captures are interpreted with from ``--out`` when
 it exists (else ``--config``, default config/calibration.yaml), changes only its own keys,
@@ -136,6 +137,48 @@ def cmd_polarizer_zero(a) -> int:
     return _finish(a, r)
 
 
+def _capture_files(paths) -> List[Path]:
+    files: List[Path] = []
+    for x in paths:
+        p = Path(x)
+        files.extend(sorted(p.glob("*.npz")) if p.is_dir() else [p])
+    if not files:
+        raise CaptureError(f"no .npz captures in {', '.join(map(str, paths))}")
+    return files
+
+
+def cmd_robust(a) -> int:
+    from ..config import load_settings
+    from .common import CalibrationError
+    from .robust import PROCEDURE, calibrate_robust, load_reference, realistic_set_reference
+    if len(a.k0_range) != 2 or not a.k0_range[0] < a.k0_range[1]:
+        raise CalibrationError(PROCEDURE, f"--k0-range: two values LO,HI with LO < HI, got "
+                                          f"{a.k0_range}")
+    calib = load_base(a.out, a.config)
+    settings = load_settings(a.settings)
+    files = _capture_files(a.captures)
+    if a.reference:
+        refs = [Path(r) for r in a.reference]
+        if len(refs) != len(files):
+            raise CalibrationError(PROCEDURE, f"{len(refs)} references for {len(files)} "
+                                              "captures; give one per capture, same order")
+    else:
+        refs = [realistic_set_reference(f) for f in files]
+        missing = [f.name for f, r in zip(files, refs) if r is None]
+        if missing:
+            raise CalibrationError(PROCEDURE, f"no reference depth for {', '.join(missing)}: "
+                                              "give --reference (one depth .npy [m] or "
+                                              "fog-free capture per capture)")
+    items = [(f.stem, load_capture(f), load_reference(r)) for f, r in zip(files, refs)]
+    r = calibrate_robust(items, calib, settings, region=a.region, fit_alpha=not a.no_alpha,
+                         fit_k0=not a.no_k0, fit_delay=not a.no_delay, degree=a.degree,
+                         k0_range=tuple(a.k0_range), alphas=tuple(a.alphas),
+                         log=(lambda m: print(f"  {m}", file=sys.stderr)) if a.verbose else None)
+    if a.save_robust and not a.dry_run:
+        print(f"wrote {r.details['robust'].save(a.save_robust)} (RobustCalibration)")
+    return _finish(a, r)
+
+
 def add_commands(sub) -> None:
     """Register ``calibrate`` and its procedures on the ``politof`` parser."""
     p = sub.add_parser("calibrate", help="measure the calibration constants from captures",
@@ -232,6 +275,30 @@ def add_commands(sub) -> None:
                    help="stage zero the sweep was captured with [deg] (default: the capture's "
                         "metadata, else the calibration's polarizer_zero_deg)")
     q.set_defaults(fn=cmd_polarizer_zero)
+
+    q = procs.add_parser("robust", help="the robust estimator's k0_in_fog, forward-delay table "
+                                        "and alpha from foggy captures of known scenes")
+    common(q)
+    q.add_argument("--reference", nargs="+", default=None,
+                   help="reference per capture, same order: depth [m] (.npy) or a capture "
+                        "without fog (.npz); default: sceneNN_reference_depth.npy next to "
+                        "each capture (politof realistic-set)")
+    q.add_argument("--settings", default=None,
+                   help="estimator YAML (default config/processing.yaml)")
+    q.add_argument("--region", choices=["paper", "full"], default="paper",
+                   help="pixels scored: the seed paper's centre crop (default) or all")
+    q.add_argument("--no-alpha", action="store_true", help="keep the calibration's alpha")
+    q.add_argument("--no-k0", action="store_true", help="no k0_in_fog (eq. (16) uses k0)")
+    q.add_argument("--no-delay", action="store_true", help="no forward-delay table")
+    q.add_argument("--degree", type=int, default=2, help="delay polynomial degree (default 2)")
+    q.add_argument("--k0-range", type=_floats, default=[0.60, 0.72],
+                   help="interval searched for k0_in_fog (default 0.60,0.72)")
+    q.add_argument("--alphas", type=_floats, default=[0.2, 0.4, 0.6, 0.8],
+                   help="alpha grid (default 0.2,0.4,0.6,0.8)")
+    q.add_argument("--save-robust", default=None,
+                   help="also save the fit as a RobustCalibration YAML (with its RMSE figures)")
+    q.add_argument("--verbose", action="store_true", help="print the fit's steps")
+    q.set_defaults(fn=cmd_robust)
 
 
 def main(argv: Optional[List[str]] = None) -> int:

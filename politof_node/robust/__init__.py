@@ -1,13 +1,16 @@
 """Descattering that holds up on realistic fog and real sensor noise (docs/REALISTIC_FOG.md).
 
 ``core``: :class:`RobustSettings`, the fog-presence test, weighted and truncated sigma,
-:class:`RobustDescatterer`; ``delay``: the forward-scatter delay table and the calibration
-that produces it; ``ablation``: the realistic captures, the ablation table and the
-``politof`` subcommands. Importing the package registers the ``robust*`` methods.
+:class:`RobustDescatterer`, :func:`robust_settings_for` (the options for a calibration);
+``calibrate``: the forward-scatter delay table and the calibration that produces it;
+``ablation``: the realistic captures, the ablation table and the ``politof`` subcommands.
+Importing the package registers the ``robust*`` methods.
 """
 from . import registry  # noqa: F401  (registers the robust methods)
 from .core import (RobustDescatterer, RobustSettings, RobustState, estimate_state_robust,
-                   fog_presence, truncated_sigma, weighted_median)
+                   fog_presence, forward_delay_of, robust_settings_for, truncated_sigma,
+                   weighted_median)
 
 __all__ = ["RobustDescatterer", "RobustSettings", "RobustState", "estimate_state_robust",
-           "fog_presence", "truncated_sigma", "weighted_median"]
+           "fog_presence", "forward_delay_of", "robust_settings_for", "truncated_sigma",
+           "weighted_median"]

@@ -320,6 +320,15 @@ def cmd_ablation(a) -> int:
     st = load_settings(a.settings)
     res = run_ablation(out / "eval", out / "calibration", cal, st)
     (out / "ablation.json").write_text(json.dumps(res, indent=1, default=float))
+    rc = RobustCalibration.from_dict(res["calibrations"]["robust"])
+    print(f"wrote {rc.save(out / 'robust_calibration.yaml')}: the `robust` row's calibration")
+    if a.calibration_out:
+        from ..calibration.common import update_calibration_file
+        from ..calibration.robust import calibration_updates
+        update_calibration_file(a.calibration_out, calibration_updates(rc), a.config,
+                                "ablation")
+        print(f"wrote {a.calibration_out}: alpha, k0_in_fog, forward_delay_coeffs_m, "
+              "forward_delay_tau_max of the `robust` row")
     cmd = "politof ablation" + ("" if a.size == (320, 240) else f" --size {a.size[0]}x{a.size[1]}") \
         + ("" if a.photons == 1_000_000 else f" --photons {a.photons}")
     timing = None
@@ -359,6 +368,9 @@ def add_commands(sub) -> None:
     p.add_argument("--no-timing", action="store_true", help="skip the per-frame cost table")
     p.add_argument("--config", default=None)
     p.add_argument("--settings", default=None)
+    p.add_argument("--calibration-out", default=None,
+                   help="calibration YAML into which the `robust` row's alpha, k0_in_fog and "
+                        "delay table are written (created from --config; other keys kept)")
     p.set_defaults(fn=cmd_ablation)
 
 

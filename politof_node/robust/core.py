@@ -27,9 +27,14 @@ one of :mod:`politof_node.estimator` (the paper-faithful mode stays in ``Setting
   per-state 2-D table over (phi0, phi_end).
 - ``noise_confidence``: the confidence image includes the noise of A propagated through the
   subtraction (not only the cross frame's shot and read noise).
-- ``forward_delay``: a :class:`~politof_node.robust.delay.ForwardDelayTable` (calibrated)
+- ``forward_delay``: a :class:`~politof_node.robust.calibrate.ForwardDelayTable` (calibrated)
   subtracted from the path length: the late arrival of target light scattered forward by
   the fog, as a function of the state's sigma and the path.
+
+``k0_in_fog`` and the forward-delay table are constants of the setup: fields of
+:class:`~politof_node.config.Calibration` (``k0_in_fog``, ``forward_delay_coeffs_m``,
+``forward_delay_tau_max``); :func:`robust_settings_for` builds the options from a
+calibration and parameter overrides.
 
 Units: phases [rad], sigma [1/rad of path phase], amplitudes and offsets [DN], depth [m].
 """
@@ -55,7 +60,8 @@ REGULARIZATIONS = ("none", "box", "guided")
 class RobustSettings:
     """Options of the robust estimator (module docstring); defaults: the measured best
     (every option on except the truncation iterations; ``k0_in_fog`` and ``forward_delay``
-    come from a calibration, :mod:`politof_node.robust.calibrate`)."""
+    come from the calibration's fields, :func:`robust_settings_for`, measured by
+    :mod:`politof_node.robust.calibrate`)."""
 
     fog_test: bool = True
     #: the mean earliness must exceed this (0: the polarization difference has the target's
@@ -106,6 +112,79 @@ class RobustSettings:
                     k0_in_fog=None, forward_delay=None)
         base.update(kw)
         return cls(**base)
+
+
+def forward_delay_of(calib: Calibration):
+    """The forward-delay table of a calibration's ``forward_delay_coeffs_m`` /
+    ``forward_delay_tau_max`` (a :class:`~politof_node.robust.calibrate.ForwardDelayTable`),
+    or None when it has no coefficients (no correction)."""
+    from .calibrate import ForwardDelayTable
+    if not calib.forward_delay_coeffs_m:
+        return None
+    return ForwardDelayTable([float(c) for c in calib.forward_delay_coeffs_m],
+                             float(calib.forward_delay_tau_max))
+
+
+def _delay_override(value):
+    """A ``forward_delay`` override: None, a ForwardDelayTable, or a mapping
+    ``{coeffs_m: [...], tau_max: ...}`` (as from YAML or a ROS parameter); no coefficients:
+    None."""
+    from .calibrate import ForwardDelayTable
+    if value is None or isinstance(value, ForwardDelayTable):
+        return value if value is None or value.coeffs_m else None
+    if not isinstance(value, dict):
+        raise ConfigError("forward_delay: expected null or a mapping {coeffs_m: [...], "
+                          f"tau_max: ...}}, got {value!r}")
+    unknown = sorted(map(str, set(value) - {"coeffs_m", "tau_max"}))
+    if unknown:
+        raise ConfigError(f"forward_delay: unknown key(s) {', '.join(unknown)}; "
+                          "known: coeffs_m, tau_max")
+    # the calibration's validation of the same two numbers
+    c = Calibration(forward_delay_coeffs_m=value.get("coeffs_m", []),
+                    forward_delay_tau_max=value.get("tau_max", 0.0))
+    return forward_delay_of(c)
+
+
+def _check_type(name: str, value, default) -> None:
+    """Overrides come from YAML or ROS parameters: refuse a value of the wrong type (a string
+    where a flag is expected would otherwise count as True)."""
+    number = isinstance(value, (int, float)) and not isinstance(value, bool)
+    if isinstance(default, bool):
+        ok, want = isinstance(value, bool), "true or false"
+    elif isinstance(default, int):
+        ok, want = isinstance(value, int) and not isinstance(value, bool), "an integer"
+    elif isinstance(default, float):
+        ok, want = number, "a number"
+    elif isinstance(default, str):
+        ok, want = isinstance(value, str), "a string"
+    else:                                   # k0_in_fog: a number or null
+        ok, want = value is None or number, "a number or null"
+    if not ok:
+        raise ConfigError(f"RobustSettings.{name}: expected {want}, got {value!r}")
+
+
+def robust_settings_for(calib: Calibration, overrides: Optional[dict] = None) -> RobustSettings:
+    """The robust options for a setup: :class:`RobustSettings` defaults, then ``k0_in_fog``
+    and ``forward_delay`` from the calibration's fields (no delay when
+    ``forward_delay_coeffs_m`` is empty), then ``overrides`` (RobustSettings field -> value,
+    as from YAML or a ROS parameter; ``forward_delay`` may be null or
+    ``{coeffs_m: [...], tau_max: ...}``). An override wins over the calibration; an unknown
+    key is a :class:`ConfigError` naming the known ones."""
+    names = [f.name for f in dataclasses.fields(RobustSettings)]
+    ov = dict(overrides or {})
+    unknown = sorted(map(str, set(ov) - set(names)))
+    if unknown:
+        raise ConfigError(f"RobustSettings: unknown key(s) {', '.join(unknown)}; "
+                          f"known: {', '.join(sorted(names))}")
+    defaults = RobustSettings()
+    for k, v in ov.items():
+        if k != "forward_delay":
+            _check_type(k, v, getattr(defaults, k))
+    if "forward_delay" in ov:
+        ov["forward_delay"] = _delay_override(ov["forward_delay"])
+    kw = dict(k0_in_fog=calib.k0_in_fog, forward_delay=forward_delay_of(calib))
+    kw.update(ov)
+    return defaults.with_(**kw)
 
 
 @dataclass

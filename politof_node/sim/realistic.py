@@ -188,20 +188,15 @@ class RealisticWorld(World):
 
     # -- expected light ---------------------------------------------------------------------
     def _compute_frequencies_locked(self, freqs: Sequence[float]):
-        freqs = [float(f) for f in freqs if float(f) not in self._phasors]
-        if not freqs:
+        # self.fog is rf.fast_fog("truncate" in effects): the same slab and truncation
+        setup = self._backscatter_setup(freqs)
+        if setup is None:
             return
-        for f in freqs:
-            if not f > 0:
-                raise ValueError(f"fmod_hz: must be > 0, got {f}")
+        freqs, v, r_a, r_b = setup
         H, W = self.shape
-        v = self._rays.reshape(-1, 3)
         rf = self.realistic_fog
         med = rf.medium()
         eff = self.effects
-        r_a = self._r_fog_start.ravel()
-        r_end = rf.z_end_m / v[:, 2]
-        r_b = np.minimum(self._range.ravel(), r_end) if "truncate" in eff else r_end
         (sI, sQ, sU), (zI, zQ, zU) = single_scatter_stokes(
             v, r_a, r_b, self.camera.light_offset_m, med, freqs,
             emission_cos_power=self.camera.emission_cos_power)

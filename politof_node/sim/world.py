@@ -375,19 +375,32 @@ class World:
         with self._lock:
             self._compute_frequencies_locked(freqs)
 
-    def _compute_frequencies_locked(self, freqs: Sequence[float]):
+    def _backscatter_setup(self, freqs: Sequence[float]):
+        """What computing new frequencies starts with: None if every one of ``freqs`` is
+        cached, else (the uncached frequencies [Hz], each checked > 0; pixel rays (N, 3);
+        range [m] at which each ray enters the fog; range [m] at which its backscatter
+        integral ends: the back wall of ``self.fog``, or the surface if the fog is truncated
+        there)."""
         freqs = [float(f) for f in freqs if float(f) not in self._phasors]
         if not freqs:
-            return
+            return None
         for f in freqs:
             if not f > 0:
                 raise ValueError(f"fmod_hz: must be > 0, got {f}")
-        H, W = self.shape
         v = self._rays.reshape(-1, 3)
         fog = self.fog
         r_a = self._r_fog_start.ravel()
         r_end = fog.z_end_m / v[:, 2]
         r_b = np.minimum(self._range.ravel(), r_end) if fog.truncate_at_surface else r_end
+        return freqs, v, r_a, r_b
+
+    def _compute_frequencies_locked(self, freqs: Sequence[float]):
+        setup = self._backscatter_setup(freqs)
+        if setup is None:
+            return
+        freqs, v, r_a, r_b = setup
+        H, W = self.shape
+        fog = self.fog
         bs = backscatter(v, r_a, r_b, self.camera.light_offset_m, fog, freqs,
                          emission_cos_power=self.camera.emission_cos_power, **self.quadrature)
         scale = self.source_constant * self._vign
