@@ -28,7 +28,12 @@ Each parallel frame is used once. A pair is refused when the two frames differ i
 The order of results depends only on the order of the frames, so the same frames (a bag)
 give bit-identical outputs.
 
-``method`` other than ``'polarimetric'`` runs a registered method
+``method`` ``'robust'`` or one of its ``robust-*`` variants (docs/REALISTIC_FOG.md) takes the
+same cached path with :class:`~politof_node.robust.core.RobustDescatterer` and
+:func:`~politof_node.robust.core.estimate_state_robust`; its options are the variant's, then
+``robust`` (a dict of :class:`~politof_node.robust.core.RobustSettings` fields), and its
+calibrated constants (``k0_in_fog``, the forward-delay table) the calibration's.
+Any other ``method`` runs a registered method
 (:func:`politof_node.methods.get_method`) on each cross frame with the newest parallel frame
 and state in its :class:`~politof_node.methods.MethodContext`.
 """
@@ -153,7 +158,7 @@ class ProcessingCore:
 
     def __init__(self, calib: Calibration, settings: Settings, method: str = "polarimetric",
                  max_pair_gap_s: float = 60.0, publish_without_state: bool = False,
-                 state_lag_s: float = 0.0, executor=None):
+                 state_lag_s: float = 0.0, executor=None, robust: Optional[dict] = None):
         if not state_lag_s >= 0:
             raise ValueError(f"state_lag_s: must be >= 0, got {state_lag_s}")
         self.state_lag_s = float(state_lag_s)
@@ -164,9 +169,23 @@ class ProcessingCore:
         self.method = method
         self.max_pair_gap_s = float(max_pair_gap_s)
         self.publish_without_state = bool(publish_without_state)
-        if method != "polarimetric":
+        #: RobustSettings of a robust method (None: the plain estimator or a registered method)
+        self.robust = None
+        if method == "robust" or method.startswith("robust-"):
+            from ..robust.core import robust_settings_for
+            from ..robust.registry import VARIANTS
+            if method not in VARIANTS:
+                raise ValueError(f"unknown method {method!r}: robust variants are "
+                                 f"{', '.join(VARIANTS)}")
+            self.robust = robust_settings_for(calib, {**VARIANTS[method][1], **(robust or {})})
+        elif robust:
+            raise ValueError(f"robust options given for method {method!r}: they apply to "
+                             "'robust' and its variants only")
+        elif method != "polarimetric":
             from ..methods import get_method
             self._method_fn = get_method(method)       # ValueError names the known methods
+        #: the cached state + descatterer path (the estimator, plain or robust)
+        self.native = method == "polarimetric" or self.robust is not None
         self.state: Optional[ScatteringState] = None
         self._state_geometry: Optional[Geometry] = None
         self._parallel: Optional[_Held] = None
@@ -204,11 +223,16 @@ class ProcessingCore:
     def _compute_state(self, p: _Held, c: _Held, want_dehazed: bool):
         """(state, descatterer armed with it or None, dehazed image or None); touches no
         attribute the stream uses, so it may run in another thread."""
-        st = estimate_state(p.phasors, c.phasors, c.geometry, c.calib, self.settings,
-                            stamp=c.frame.stamp)
+        if self.robust is not None:
+            from ..robust.core import estimate_state_robust
+            st = estimate_state_robust(p.phasors, c.phasors, c.geometry, c.calib, self.settings,
+                                       self.robust, stamp=c.frame.stamp)
+        else:
+            st = estimate_state(p.phasors, c.phasors, c.geometry, c.calib, self.settings,
+                                stamp=c.frame.stamp)
         d = None
-        if self.method == "polarimetric":
-            d = Descatterer(c.geometry, self.calib, self.settings)
+        if self.native:
+            d = self._new_descatterer(c.geometry)
             d.set_state(st)
         return st, d, (self._dehaze(p, c) if want_dehazed else None)
 
@@ -243,10 +267,16 @@ class ProcessingCore:
         except ValueError:
             return None
 
+    def _new_descatterer(self, g: Geometry) -> Descatterer:
+        if self.robust is not None:
+            from ..robust.core import RobustDescatterer
+            return RobustDescatterer(g, self.calib, self.settings, self.robust)
+        return Descatterer(g, self.calib, self.settings)
+
     def _descatterer(self, g: Geometry) -> Descatterer:
         d = self._descatterers.get(id(g))
         if d is None or d.geometry is not g:
-            d = Descatterer(g, self.calib, self.settings)
+            d = self._new_descatterer(g)
             self._descatterers = {id(g): d}              # one geometry at a time
             d.set_state(self.state if self._state_geometry is g else None)
         elif d.state is not self.state and self._state_geometry is g:
@@ -264,7 +294,7 @@ class ProcessingCore:
         state = self.state if self._has_state_for(c.geometry) else None
         if not img_wants:
             return CrossOutput(frame=c.frame, geometry=c.geometry, images={}, state=state)
-        if self.method == "polarimetric":
+        if self.native:
             d = self._descatterer(c.geometry)
             # Descatterer.descatter needs the frame's own calibration only for saturation,
             # which frame_from_taps already applied
@@ -338,7 +368,7 @@ class ProcessingCore:
         if self._pending is not None and not self._has_state_for(h.geometry):
             out.append(self._adopt())                    # no older state to use meanwhile
         if (self._has_state_for(h.geometry) or self.publish_without_state
-                or self.method != "polarimetric"):
+                or not self.native):
             co = self._cross_output(h, wants)
             if co is not None:
                 out.append(co)

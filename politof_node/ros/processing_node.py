@@ -17,6 +17,11 @@ Parameters (private, ``~name``):
   ``calibration_file`` (str, '')         calibration YAML; '' = the package's
                                          config/calibration.yaml
   ``processing_file`` (str, '')          estimator settings YAML; '' = config/processing.yaml
+  ``robust`` (dict, {})                  options of the robust methods (RobustSettings
+                                         fields, docs/REALISTIC_FOG.md), e.g.
+                                         ``{regularization: box}``; their calibrated
+                                         constants (k0_in_fog, forward delay) come from
+                                         the calibration
   ``calibration`` (dict, {})             calibration keys overriding the file's
   ``settings`` (dict, {})                settings keys overriding the file's
   ``angle_tolerance_deg`` (float, 1.0)   |angle - 0| or |angle - 90| (mod 180) to count as
@@ -93,6 +98,7 @@ class ProcessingNodeConfig:
     processing_file: str = ""
     calibration: dict = field(default_factory=dict)
     settings: dict = field(default_factory=dict)
+    robust: dict = field(default_factory=dict)
     angle_tolerance_deg: float = 1.0
     max_pair_gap_s: float = 60.0
     publish_without_state: bool = False
@@ -134,7 +140,7 @@ class ProcessingNode:
                                                       thread_name_prefix="state")
         self.core = ProcessingCore(calib, settings, cfg.method, cfg.max_pair_gap_s,
                                    cfg.publish_without_state, cfg.state_lag_s,
-                                   self._state_executor)
+                                   self._state_executor, cfg.robust)
         self.slots = LatestSlots(["parallel", "cross"])
         self.malformed = Counts(REASONS + ("processing_error",))
         self.rate_in = RateMeter()

@@ -62,6 +62,41 @@ def test_first_pair_equals_core_method(caps):
     assert outs[0].dehazed is not None and outs[0].dehazed.shape == (60, 80)
 
 
+@pytest.mark.parametrize("method", ["robust", "robust-box"])
+def test_robust_methods_take_the_cached_path_with_the_same_numbers(caps, method):
+    import dataclasses
+    import politof_node.robust  # noqa: F401  (registers the robust methods)
+    # a calibration carrying the robust constants: the node must use them like the CLI does
+    cal = dataclasses.replace(load_calibration(), k0_in_fog=0.69)
+    st = load_settings()
+    core = ProcessingCore(cal, st, method=method)
+    assert core.native and core.robust.k0_in_fog == 0.69
+    fr = stream(caps[:2])
+    outs = [o for f in fr[:2] for o in core.process(f, ALL)]
+    assert [type(o) for o in outs] == [StateOutput, CrossOutput]
+    ref = run_method(method, caps[0], cal, st)
+    assert outs[0].state.sigma == ref.state.sigma
+    for k in ("depth", "confidence", "amplitude", "flags"):
+        assert np.array_equal(outs[1].images[k], getattr(ref, k), equal_nan=True), k
+    # the robust estimator is not the plain one on these captures
+    plain = run_method("polarimetric", caps[0], cal, st)
+    assert not np.array_equal(plain.depth, ref.depth, equal_nan=True)
+    # the next cross frame reuses the cached descatterer and state
+    nxt = core.process(fr[2], ALL)
+    assert len(nxt) == 1 and nxt[0].state is outs[0].state
+
+
+def test_robust_options_are_checked():
+    with pytest.raises(ValueError, match="robust options"):
+        ProcessingCore(load_calibration(), load_settings(), robust={"fog_test": False})
+    with pytest.raises(Exception, match="nonesuch"):
+        ProcessingCore(load_calibration(), load_settings(), method="robust",
+                       robust={"nonesuch": 1})
+    core = ProcessingCore(load_calibration(), load_settings(), method="robust",
+                          robust={"regularization": "box"})
+    assert core.robust.regularization == "box"
+
+
 def test_every_cross_uses_newest_state(caps):
     core = ProcessingCore(load_calibration(), load_settings())
     res = [o for f in stream(caps) for o in core.process(f, ALL)]
