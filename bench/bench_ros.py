@@ -28,6 +28,7 @@ a least-squares slope in MB per 1000 frames.
     python bench/bench_ros.py                          # 2000 cross frames at 30 Hz
     python bench/bench_ros.py --frames 10000           # the memory run
     python bench/bench_ros.py --source driver --seconds 30
+    python bench/bench_ros.py --frames 900 --repeat 5  # the spread between runs
 
 Prints the figures and, with ``--json FILE``, writes them.
 """
@@ -164,6 +165,17 @@ def node_config_args(args, master) -> dict:
     return {"processing_node_config": str(path)}
 
 
+def machine_times():
+    """(busy, steal, total) jiffies of all cores from /proc/stat: what the machine did, and
+    what its hypervisor took (steal) while this benchmark ran."""
+    with open("/proc/stat") as fh:
+        v = [int(x) for x in fh.readline().split()[1:]]
+    idle = v[3] + v[4]
+    steal = v[7] if len(v) > 7 else 0
+    total = sum(v[:8])
+    return total - idle - steal, steal, total
+
+
 def publish_role(args) -> int:
     """``--role publish``: the taps source in a process of its own. Renders the captures,
     waits for the processing node, publishes, then prints one JSON line of figures."""
@@ -226,7 +238,7 @@ def run_publisher(args, master):
     from sensor_msgs.msg import Image, PointCloud2
 
     launch = Launch(master, "politof.launch", ns="bench", driver="false",
-                    cloud=str(args.cloud).lower(),
+                    cloud=str(args.cloud).lower(), method=args.method,
                     **node_config_args(args, master)).start()
     pub_proc = None
     try:
@@ -254,7 +266,8 @@ def run_publisher(args, master):
             n = len(depth.t)
             mem.append((n, rss_mb(pid)))
             if mark0 is None and n >= args.warmup:
-                mark0 = (n, cpu_s(pid), time.process_time(), time.monotonic())
+                mark0 = (n, cpu_s(pid), time.process_time(), time.monotonic(),
+                         machine_times())
             time.sleep(1.0)
         out = pub_proc.stdout.read().strip().splitlines()
         pub_fig = json.loads(out[-1]) if out else {}
@@ -262,7 +275,8 @@ def run_publisher(args, master):
             raise RuntimeError(f"publisher: {pub_fig.get('error', pub_proc.returncode)}")
         time.sleep(1.0)
         mem.append((len(depth.t), rss_mb(pid)))
-        mark1 = (len(depth.t), cpu_s(pid), time.process_time(), time.monotonic())
+        mark1 = (len(depth.t), cpu_s(pid), time.process_time(), time.monotonic(),
+                 machine_times())
         td, sd = depth.snapshot()
         tp, sp = points.snapshot()
     finally:
@@ -281,7 +295,10 @@ def run_publisher(args, master):
                    node_core_share=(mark1[1] - mark0[1]) / wall,
                    consumer_ms_per_frame=1000 * (mark1[2] - mark0[2]) / frames,
                    consumer_core_share=(mark1[2] - mark0[2]) / wall)
-    res = dict(source="publisher", width=args.width, height=args.height,
+        (b0, st0, t0), (b1, st1, t1) = mark0[4], mark1[4]
+        cpu.update(machine_busy=(b1 - b0) / max(t1 - t0, 1),
+                   machine_steal=(st1 - st0) / max(t1 - t0, 1))
+    res = dict(source="publisher", width=args.width, height=args.height, method=args.method,
                rate_published_hz=pub_fig["cross_published"] / pub_fig["seconds"],
                cross_published=pub_fig["cross_published"],
                parallel_published=pub_fig["parallel_published"],
@@ -291,6 +308,8 @@ def run_publisher(args, master):
                latency_points_ms=percentiles_ms((tp - sp)[tp >= t_warm]),
                memory=memory_figures(mem, warm), memory_samples=mem,
                node_diagnostics=diag.values, cpu=cpu,
+               series=dict(depth_arrival=td.tolist(), depth_stamp=sd.tolist(),
+                           points_arrival=tp.tolist(), points_stamp=sp.tolist()),
                message_mb={"depth/image": float(np.median(depth.sizes or [0])) / 1e6,
                            "depth/points": float(np.median(points.sizes or [0])) / 1e6})
     return res
@@ -337,7 +356,8 @@ def run_driver(args, master):
 
 def report(res):
     print()
-    print(f"source: {res['source']}, {res['width']}x{res['height']}")
+    print(f"source: {res['source']}, {res['width']}x{res['height']}"
+          + (f", method {res['method']}" if "method" in res else ""))
     if res["source"] == "publisher":
         print(f"published cross frames: {res['cross_published']} at "
               f"{res['rate_published_hz']:.1f} Hz, and {res['parallel_published']} parallel")
@@ -361,14 +381,63 @@ def report(res):
               f"{c['publisher_ms_per_frame']:.1f} ms ({100 * c['publisher_core_share']:.0f} %), "
               f"consumer {c['consumer_ms_per_frame']:.1f} ms "
               f"({100 * c['consumer_core_share']:.0f} %); {os.cpu_count()} cores, load "
-              f"average {os.getloadavg()[0]:.2f}")
+              f"average {os.getloadavg()[0]:.2f}; both cores {100 * c['machine_busy']:.0f} % "
+              f"busy, {100 * c['machine_steal']:.1f} % taken by the hypervisor (steal)")
     d = res.get("node_diagnostics") or {}
     if d:
         print("processing node's own figures: " + ", ".join(
             f"{k} {d[k]}" for k in ("decode p50 [ms]", "compute p50 [ms]", "publish p50 [ms]",
                                     "processing p50 [ms]", "processing p99 [ms]",
-                                    "latency p99 [ms]", "dropped cross", "dropped parallel")
+                                    "latency p99 [ms]", "dropped cross", "dropped parallel",
+                                    "gc full collections", "gc full collection max [ms]",
+                                    "gc young collection max [ms]")
             if k in d))
+
+
+def repeat_runs(args, argv) -> int:
+    """``--repeat N``: N runs one after another; the spread between runs on a small shared
+    machine is part of the result, so every run is printed, then the median."""
+    import subprocess
+    import tempfile
+    clean, skip = [], False
+    for a in argv:                        # the same arguments without --repeat / --json
+        if skip:
+            skip = False
+            continue
+        if a in ("--repeat", "--json"):
+            skip = True
+            continue
+        if a.startswith(("--repeat=", "--json=")):
+            continue
+        clean.append(a)
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for i in range(args.repeat):
+            out = Path(tmp) / f"run{i}.json"
+            r = subprocess.run([sys.executable, str(Path(__file__).resolve()), *clean,
+                                "--json", str(out)], capture_output=True, text=True)
+            if r.returncode or not out.exists():
+                print(r.stdout[-2000:], r.stderr[-2000:])
+                return 1
+            res = json.loads(out.read_text())
+            res.pop("series", None)
+            rows.append(res)
+            c = res.get("cpu", {})
+            print(f"run {i + 1}: depth {res['depth_rate_hz']:.1f} Hz, p99 depth "
+                  f"{res['latency_depth_ms']['p99']:.1f} ms, p99 points "
+                  f"{res['latency_points_ms']['p99']:.1f} ms, node CPU "
+                  f"{c.get('node_ms_per_frame', float('nan')):.1f} ms/frame, RSS growth "
+                  f"{res['memory']['growth_mb']:+.1f} MB", flush=True)
+    med = lambda xs: float(np.median(xs))  # noqa: E731
+    print(f"median of {len(rows)} runs: depth {med([r['depth_rate_hz'] for r in rows]):.1f} Hz, "
+          f"p99 depth {med([r['latency_depth_ms']['p99'] for r in rows]):.1f} ms, p99 points "
+          f"{med([r['latency_points_ms']['p99'] for r in rows]):.1f} ms; runs with both p99 "
+          f"<= 50 ms: {sum(max(r['latency_depth_ms']['p99'], r['latency_points_ms']['p99']) <= 50 for r in rows)}"
+          f" of {len(rows)}")
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(rows, indent=1))
+    return 0
 
 
 def main(argv=None) -> int:
@@ -385,15 +454,22 @@ def main(argv=None) -> int:
     p.add_argument("--parallel-every-s", type=float, default=5.0)
     p.add_argument("--warmup", type=int, default=100, help="frames before measuring")
     p.add_argument("--cloud", action="store_true", help="also run cloud_node")
+    p.add_argument("--method", default="polarimetric",
+                   help="the processing node's method (publisher source)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="a processing node parameter for this run (repeatable), e.g. "
                         "--set gil_switch_interval_s=0.005")
     p.add_argument("--json", help="write the figures to this file")
     p.add_argument("--role", choices=("bench", "publish"), default="bench",
                    help=argparse.SUPPRESS)
+    p.add_argument("--repeat", type=int, default=1,
+                   help="run the benchmark this many times, each in a fresh process with its "
+                        "own roscore, and print every run's figures and their median")
     args = p.parse_args(argv)
     if args.role == "publish":
         return publish_role(args)
+    if args.repeat > 1:
+        return repeat_runs(args, list(sys.argv[1:] if argv is None else argv))
     with RosMaster() as master:
         init_test_node(master, "bench")
         run = run_publisher if args.source == "publisher" else run_driver

@@ -59,8 +59,14 @@
   <arg name="processing" default="$(find politof_node)/config/processing.yaml"/>
   <arg name="processing_node_config" default="$(find politof_node)/config/processing_node.yaml"/>
   <arg name="camera_info_url" default="file://$(find politof_node)/config/camera_info.yaml"/>
-  <!-- depth method: 'polarimetric' (the estimator) or any registered baseline -->
-  <arg name="method" default="polarimetric"/>
+  <!-- depth method: 'polarimetric' (the estimator), 'robust' (the estimator for real fog and
+       sensor noise, docs/REALISTIC_FOG.md) or any registered baseline (politof methods).
+       Default: 'polarimetric' on the emulated hardware, whose simulator follows the seed
+       paper's model (thick fog 2.21 cm against robust's 5.91 cm, politof evaluate data/eval);
+       'robust' on hardware: on the Monte Carlo chamber it is never worse than plain ToF, also
+       without fog (fog-presence test), where 'polarimetric' is 6x worse (docs/ROS.md).
+       Calibrate its constants first: politof calibrate robust. -->
+  <arg name="method" default="$(eval 'polarimetric' if arg('sim') else 'robust')"/>
   <!-- start the driver / the processing node / the open3d cloud filter -->
   <arg name="driver" default="true"/>
   <arg name="processing_node" default="true"/>

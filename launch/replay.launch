@@ -23,7 +23,8 @@
   <arg name="delay" default="2.0"/>
   <!-- loop the bag -->
   <arg name="loop" default="false"/>
-  <!-- depth method and config files as in politof.launch -->
+  <!-- depth method and config files as in politof.launch ('robust' for recordings of real
+       fog, with the calibration of the recording's setup) -->
   <arg name="method" default="polarimetric"/>
   <arg name="calibration" default="$(find politof_node)/config/calibration.yaml"/>
   <arg name="processing" default="$(find politof_node)/config/processing.yaml"/>

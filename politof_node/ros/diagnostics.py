@@ -104,3 +104,41 @@ class Counts:
 def fmt(v: float, digits: int = 3) -> str:
     """A diagnostics value as text ('nan' stays 'nan')."""
     return f"{v:.{digits}f}" if isinstance(v, float) else str(v)
+
+
+class GcPauses:
+    """Pauses of Python's cyclic garbage collector in this process, by generation.
+
+    A full (generation 2) collection walks every object the interpreter holds, about 30-50 ms
+    with rospy, numpy and OpenCV loaded, during which no thread of the node runs; the
+    diagnostics report how many there were and how long they took, so that a latency spike
+    can be told apart from one. The callback keeps no locks (a collection can start inside
+    any allocation, also while a lock is held).
+    """
+
+    def __init__(self, size: int = 200):
+        import gc
+        self.count = [0, 0, 0]
+        self.last_ms: Deque[float] = collections.deque(maxlen=int(size))   # generation 2
+        self.max_ms = [0.0, 0.0, 0.0]
+        self._t0 = 0.0
+        self._gc = gc
+        gc.callbacks.append(self._cb)
+
+    def _cb(self, phase, info) -> None:
+        if phase == "start":
+            self._t0 = time.perf_counter()
+            return
+        ms = 1000.0 * (time.perf_counter() - self._t0)
+        g = int(info.get("generation", 0))
+        self.count[g] += 1
+        if ms > self.max_ms[g]:
+            self.max_ms[g] = ms
+        if g == 2:
+            self.last_ms.append(ms)
+
+    def close(self) -> None:
+        try:
+            self._gc.callbacks.remove(self._cb)
+        except ValueError:
+            pass

@@ -85,7 +85,7 @@ import numpy as np
 from ..config import (ConfigError, from_dict, load_calibration, load_settings, to_dict)
 from ..config import Calibration, Settings
 from ..units import sigma_per_m_from_per_rad
-from .diagnostics import OK, WARN, Counts, RateMeter, Window
+from .diagnostics import OK, WARN, Counts, GcPauses, RateMeter, Window
 from .processing import CrossOutput, ProcessingCore, StateOutput
 
 
@@ -150,6 +150,7 @@ class ProcessingNode:
         self.stage_time = {k: Window() for k in ("decode", "compute", "publish")}
         self.last_error = ""
         self._stop = threading.Event()
+        self.gc = GcPauses()
 
         q = 2
         P = rospy.Publisher
@@ -386,6 +387,12 @@ class ProcessingNode:
         stat.add("processing p99 [ms]", f"{1000 * self.proc_time.percentile(99):.1f}")
         for k, w in self.stage_time.items():
             stat.add(f"{k} p50 [ms]", f"{1000 * w.percentile(50):.1f}")
+        gc2 = list(self.gc.last_ms)
+        stat.add("gc full collections", str(self.gc.count[2]))
+        stat.add("gc full collection max [ms]", f"{self.gc.max_ms[2]:.1f}")
+        stat.add("gc young collection max [ms]", f"{max(self.gc.max_ms[:2]):.1f}")
+        if gc2:
+            stat.add("gc full collection last [ms]", f"{gc2[-1]:.1f}")
         stat.add("taps received", str(self.rate_in.total))
         stat.add("dropped parallel", str(self.slots.dropped["parallel"]))
         stat.add("dropped cross", str(self.slots.dropped["cross"]))
@@ -417,6 +424,7 @@ class ProcessingNode:
         self.slots.close()
         if self._state_executor is not None:
             self._state_executor.shutdown(wait=False)
+        self.gc.close()
 
 
 def main(argv=None) -> int:

@@ -1,0 +1,33 @@
+"""The launch files as roslaunch reads them (``--dump-params``, no master needed): the default
+method follows the hardware argument, and every processing-node parameter in the YAML is one
+the node knows."""
+import dataclasses
+import subprocess
+from pathlib import Path
+
+import yaml
+
+from politof_node.ros.processing_node import ProcessingNodeConfig
+
+LAUNCH = Path(__file__).resolve().parents[2] / "launch"
+
+
+def dump(launch, *args):
+    out = subprocess.run(["roslaunch", "--dump-params", str(LAUNCH / launch), *args],
+                         capture_output=True, text=True, check=True).stdout
+    return yaml.safe_load(out)
+
+
+def test_default_method_follows_the_hardware_argument():
+    assert dump("politof.launch")["/camera/processing/method"] == "polarimetric"
+    assert dump("politof.launch", "sim:=false")["/camera/processing/method"] == "robust"
+    assert dump("politof.launch", "sim:=false", "method:=cross")[
+        "/camera/processing/method"] == "cross"
+
+
+def test_processing_yaml_keys_are_node_parameters():
+    params = dump("politof.launch")
+    known = {f.name for f in dataclasses.fields(ProcessingNodeConfig)}
+    ours = {k.rsplit("/", 1)[1] for k in params if k.startswith("/camera/processing/")}
+    assert ours and ours <= known, ours - known
+    assert params["/camera/processing/state_lag_s"] == 0.1
