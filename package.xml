@@ -27,6 +27,7 @@
   <exec_depend>diagnostic_updater</exec_depend>
   <exec_depend condition="$ROS_PYTHON_VERSION == 3">python3-numpy</exec_depend>
   <exec_depend condition="$ROS_PYTHON_VERSION == 3">python3-scipy</exec_depend>
+  <exec_depend condition="$ROS_PYTHON_VERSION == 3">python3-numba</exec_depend>
   <exec_depend condition="$ROS_PYTHON_VERSION == 3">python3-yaml</exec_depend>
   <exec_depend condition="$ROS_PYTHON_VERSION == 3">python3-serial</exec_depend>
   <exec_depend condition="$ROS_PYTHON_VERSION == 3">python3-usb</exec_depend>

@@ -18,7 +18,7 @@ from typing import Optional
 
 import numpy as np
 
-from . import scattering
+from . import kernels, scattering
 from .calibration.wiggle import apply_wiggle
 from .config import Calibration, Settings
 from .geometry import Geometry
@@ -251,6 +251,35 @@ class Descatterer:
     def active(self) -> bool:
         return self._ur is not None
 
+    #: use the fused kernels (politof_node.kernels) when numba is there; False: the numpy
+    #: expressions of :meth:`descatter`, the reference the kernels are tested against
+    fused: bool = True
+
+    def _finish(self, cross: Frame, A, zr, zi, m2, flags, confidence: bool) -> DescatterResult:
+        """The fused tail of :meth:`descatter`: target phasor -> phase -> path -> depth,
+        flags and confidence (the numpy branch's operations, kernels.py)."""
+        import cv2
+        g = self.geometry
+        B = self._buf
+        amp, phase = cv2.cartToPolar(zr, zi)             # |z_T|, angle in [0, 2 pi)
+        L = B("L")
+        kernels.unwrap_to_path(phase, self._phi_min_mod, self._phi_min,
+                               np.float32(2 * np.pi), self._mpr, L)
+        L = apply_wiggle(L, self.calib)                  # no-op without a wiggling table
+        depth = np.empty(g.shape, np.float32)
+        invalid = B("inv", bool)
+        kernels.depth_and_flags(L, g.vb, np.float32(g.b2), self._half_vz,
+                                np.float32(g.min_depth_m), np.float32(g.max_depth_m),
+                                cross.saturated, m2, self._min_amp2, np.uint8(INVALID),
+                                flags, depth, invalid)
+        conf = None
+        if confidence:
+            conf = np.empty(g.shape, np.float32)
+            kernels.confidence(amp, cross.s, self._gain_k, self._read2_k, invalid, conf)
+        return DescatterResult(depth=depth, amplitude=amp, confidence=conf,
+                               backscatter_amplitude=A, backscatter_phase=self._psi,
+                               flags=flags, phase=phase, offset=cross.s)
+
     def _buf(self, name: str, dtype=np.float32) -> np.ndarray:
         """A scratch array reused across frames: fresh VGA temporaries cost page faults."""
         b = self._bufs.get(name)
@@ -274,8 +303,27 @@ class Descatterer:
         B = self._buf
         mr, mi, s = cross.re, cross.im, cross.s
         t0 = B("t0")
+        fused = kernels.ENABLED and self.fused
+        if fused and remove and self.active:
+            # the same arithmetic as the numpy branch below, one pass per step (kernels.py)
+            m2 = B("m2")
+            A = np.empty(g.shape, np.float32)
+            nob, ok = B("nob", bool), B("ok", bool)
+            kernels.amplitude_root(mr, mi, s, self._ur, self._ui, self._R, self._p,
+                                   self._k0, m2, A, nob, ok)
+            if self._smooth:
+                ok &= ~cross.saturated
+                A = self._smooth_amplitude(A, ok)
+            zr, zi = B("zr"), B("zi")
+            kernels.subtract_backscatter(mr, mi, A, self._ur, self._ui, zr, zi)
+            flags = nob.view(np.uint8) << 3              # NO_BACKSCATTER
+            return self._finish(cross, A, zr, zi, m2, flags, confidence)
         m2 = np.multiply(mr, mr, out=B("m2"))
         m2 += np.multiply(mi, mi, out=t0)
+        if fused:
+            A = np.zeros(g.shape, np.float32)
+            flags = np.full(g.shape, NO_SIGMA if remove else 0, np.uint8)
+            return self._finish(cross, A, mr, mi, m2, flags, confidence)
         if remove and self.active:
             ur, ui, R = self._ur, self._ui, self._R
             c = np.multiply(s, self._k0, out=B("c"))

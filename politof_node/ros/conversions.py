@@ -16,7 +16,9 @@ pixel-centre rule when the sensor runs binned or cropped to a smaller size.
 """
 from __future__ import annotations
 
+import io
 import math
+import struct
 import sys
 from pathlib import Path
 from typing import Dict, Optional, Sequence, Tuple, Union
@@ -160,28 +162,63 @@ def cloud_msg(points: np.ndarray, intensity: Optional[np.ndarray], header: Heade
     return msg
 
 
+class PayloadCloud(PointCloud2):
+    """A PointCloud2 whose ``data`` is a memoryview of the numpy buffer it was built in.
+
+    genpy serializes ``uint8[]`` by packing it into a new bytes object, and the node would
+    first have copied the buffer into bytes for it; for a 4.9 MB VGA cloud those two copies
+    cost about a millisecond per frame. :meth:`serialize` writes the same bytes on the wire
+    (tested against the plain message) from the buffer itself. ``len``, ``bytes()``,
+    ``np.frombuffer`` and ``==`` work on ``data`` as on bytes."""
+
+    __slots__ = ()
+
+    def serialize(self, buff):
+        data = self.data
+        self.data = b""
+        try:
+            head = io.BytesIO()
+            PointCloud2.serialize(self, head)
+        finally:
+            self.data = data
+        h = head.getvalue()            # ... row_step, uint32 length 0, is_dense (1 byte)
+        buff.write(h[:-5])
+        buff.write(struct.pack("<I", len(data)))
+        buff.write(data)
+        buff.write(h[-1:])
+
+
 def depth_cloud_msg(depth_m: np.ndarray, x_over_z: np.ndarray, y_over_z: np.ndarray,
                     intensity: Optional[np.ndarray], header: Header) -> PointCloud2:
     """Organized x, y, z, intensity cloud straight from depth (H, W) float32 [m] along the
     optical axis and the normalised image coordinates ``x/z``, ``y/z`` (H, W) float32 of each
-    pixel: one pass into the message buffer (no (H, W, 3) temporary). NaN depth gives NaN
-    points. Same layout as :func:`cloud_msg`."""
-    d = np.asarray(depth_m, dtype=np.float32)
+    pixel: one pass into the message buffer (no (H, W, 3) temporary), and the buffer itself
+    is the payload (:class:`PayloadCloud`). NaN depth gives NaN points. Same layout as
+    :func:`cloud_msg`."""
+    from .. import kernels
+    d = np.ascontiguousarray(depth_m, dtype=np.float32)
     H, W = d.shape
     buf = np.empty((H, W, 4), dtype="<f4")
-    np.multiply(d, x_over_z, out=buf[..., 0])
-    np.multiply(d, y_over_z, out=buf[..., 1])
-    buf[..., 2] = d
-    buf[..., 3] = 0.0 if intensity is None else intensity
-    msg = PointCloud2()
+    if kernels.ENABLED:
+        inten = (np.empty((0, 0), np.float32) if intensity is None
+                 else np.ascontiguousarray(intensity, dtype=np.float32))
+        dense = kernels.interleave_cloud(d, np.ascontiguousarray(x_over_z, np.float32),
+                                         np.ascontiguousarray(y_over_z, np.float32), inten, buf)
+    else:
+        np.multiply(d, x_over_z, out=buf[..., 0])
+        np.multiply(d, y_over_z, out=buf[..., 1])
+        buf[..., 2] = d
+        buf[..., 3] = 0.0 if intensity is None else intensity
+        dense = np.isfinite(d).all()
+    msg = PayloadCloud()
     msg.header = header
     msg.height, msg.width = H, W
     msg.fields = POINT_FIELDS_XYZI
     msg.is_bigendian = False
     msg.point_step = 16
     msg.row_step = 16 * W
-    msg.is_dense = bool(np.isfinite(d).all())
-    msg.data = buf.tobytes()
+    msg.is_dense = bool(dense)
+    msg.data = memoryview(buf).cast("B")
     return msg
 
 

@@ -169,3 +169,33 @@ def test_depth_cloud_equals_geometry_points():
     assert (m1.height, m1.width, m1.row_step, m1.fields) == (m2.height, m2.width, m2.row_step,
                                                              m2.fields)
     assert m1.is_dense is False
+
+
+def test_payload_cloud_is_the_plain_message_on_the_wire():
+    import io
+    from sensor_msgs.msg import PointCloud2
+    from politof_node import kernels
+    from politof_node.ros.conversions import depth_cloud_msg
+    rng = np.random.default_rng(2)
+    d = rng.uniform(0.3, 1.5, (24, 32)).astype(np.float32)
+    d[5, 6] = np.nan
+    xz, yz, a = (rng.normal(size=(24, 32)).astype(np.float32) for _ in range(3))
+    m = depth_cloud_msg(d, xz, yz, a, _hdr())
+    plain = PointCloud2(header=m.header, height=m.height, width=m.width, fields=m.fields,
+                        is_bigendian=m.is_bigendian, point_step=m.point_step,
+                        row_step=m.row_step, data=bytes(m.data), is_dense=m.is_dense)
+    b1, b2 = io.BytesIO(), io.BytesIO()
+    m.serialize(b1)
+    plain.serialize(b2)
+    assert b1.getvalue() == b2.getvalue() and len(m.data) == 24 * 32 * 16
+    # and it deserializes as a PointCloud2 with these points
+    back = PointCloud2().deserialize(b1.getvalue())
+    assert back.data == m.data and back.is_dense is False
+    # the kernel writes what the numpy expressions write
+    buf = np.empty((24, 32, 4), "<f4")
+    np.multiply(d, xz, out=buf[..., 0])
+    np.multiply(d, yz, out=buf[..., 1])
+    buf[..., 2] = d
+    buf[..., 3] = a
+    assert kernels.ENABLED and bytes(m.data) == buf.tobytes()
+    assert isinstance(m, PointCloud2) and m._type == "sensor_msgs/PointCloud2"

@@ -1,0 +1,150 @@
+"""Fused per-pixel loops for the descatterer's hot path (numba, compiled on first use).
+
+A VGA frame through :meth:`politof_node.estimator.Descatterer.descatter` is about thirty
+numpy passes over 1.2 MB arrays; each of these kernels does a run of them in one pass,
+pixel by pixel, with the same float32 operations in the same order, so that the results are
+the same bits (``tests/test_kernels.py`` runs both on the same frames and compares them with
+``array_equal``). The kernels release the interpreter lock while they run (``nogil``), so the
+ROS node's receiving and sending threads are not held up by them.
+
+The numpy expressions in ``estimator.py`` stay the reference: they run when numba is not
+installed or ``POLITOF_NUMBA=0`` is set (:data:`ENABLED`). ``fastmath`` stays off, so LLVM
+neither reorders nor contracts the arithmetic.
+"""
+from __future__ import annotations
+
+import os
+
+import numpy as np
+
+try:
+    if os.environ.get("POLITOF_NUMBA", "1") == "0":
+        raise ImportError("POLITOF_NUMBA=0")
+    from numba import njit
+    ENABLED = True
+except ImportError:          # the numpy reference path of estimator.py is used instead
+    ENABLED = False
+
+    def njit(*args, **kwargs):
+        return lambda f: f
+
+_JIT = dict(nogil=True, cache=True, fastmath=False, error_model="numpy")
+
+
+@njit(**_JIT)
+def amplitude_root(mr, mi, s, ur, ui, R, p, k0, m2, A, nob, ok):
+    """|m|^2 into ``m2``; eq. (16)'s root ``A = r / (sqrt(q^2 - p r) - q)`` with
+    ``q = Re(m conj(u)) - c R``, ``r = c^2 - |m|^2``, ``c = k0 s``, where it exists
+    (``ok``), else 0; ``nob``: r < 0 (contrast above k0)."""
+    H, W = mr.shape
+    zero = np.float32(0.0)
+    for i in range(H):
+        for j in range(W):
+            a, b = mr[i, j], mi[i, j]
+            mm = a * a + b * b
+            m2[i, j] = mm
+            c = s[i, j] * k0
+            q = a * ur[i, j] + b * ui[i, j]
+            q = q - c * R[i, j]
+            r = c * c - mm
+            disc = q * q - p[i, j] * r
+            if disc < zero:                      # np.maximum(disc, 0): NaN stays NaN
+                disc = zero
+            den = np.sqrt(disc) - q
+            neg = r < zero
+            nob[i, j] = neg
+            good = (den > zero) and not neg
+            ok[i, j] = good
+            A[i, j] = r / den if good else zero
+
+
+@njit(**_JIT)
+def subtract_backscatter(mr, mi, A, ur, ui, zr, zi):
+    """The target phasor ``z = m - A u``."""
+    H, W = mr.shape
+    for i in range(H):
+        for j in range(W):
+            a = A[i, j]
+            zr[i, j] = mr[i, j] - a * ur[i, j]
+            zi[i, j] = mi[i, j] - a * ui[i, j]
+
+
+@njit(**_JIT)
+def unwrap_to_path(phase, phi_min_mod, phi_min, two_pi, mpr, L):
+    """``phase`` [0, 2 pi) -> [phi_min, phi_min + 2 pi) in place; path ``L = phase * mpr``."""
+    H, W = phase.shape
+    zero = np.float32(0.0)
+    for i in range(H):
+        for j in range(W):
+            ph = phase[i, j] - phi_min_mod[i, j]
+            ph = ph + (two_pi if ph < zero else zero)
+            ph = ph + phi_min[i, j]
+            phase[i, j] = ph
+            L[i, j] = ph * mpr
+
+
+@njit(**_JIT)
+def depth_and_flags(L, vb, b2, half_vz, min_d, max_d, saturated, m2, min_amp2, invalid_mask,
+                    flags, depth, invalid):
+    """Depth ``vz (L^2 - |b|^2) / (2 (L - v.b))`` and the flags: ``flags`` holds the bits set
+    so far and gains PHASE_RANGE (16), SATURATED (1), LOW_AMPLITUDE (2); depth is NaN where
+    ``flags & invalid_mask``."""
+    H, W = L.shape
+    nan = np.float32(np.nan)
+    zero = np.uint8(0)
+    for i in range(H):
+        for j in range(W):
+            x = L[i, j]
+            den = x - vb[i, j]
+            d = x * x
+            d = d - b2
+            d = d * half_vz[i, j]
+            d = d / den
+            f = flags[i, j]
+            if not (d >= min_d and d <= max_d):
+                f |= np.uint8(16)
+            if saturated[i, j]:
+                f |= np.uint8(1)
+            if m2[i, j] < min_amp2:
+                f |= np.uint8(2)
+            flags[i, j] = f
+            bad = (f & invalid_mask) != zero
+            invalid[i, j] = bad
+            depth[i, j] = nan if bad else d
+
+
+@njit(**_JIT)
+def confidence(amp, s, gain_k, read2_k, invalid, conf):
+    """``a^2 / (a^2 + k (gain s+ + read^2))``, 0 where invalid."""
+    H, W = amp.shape
+    zero = np.float32(0.0)
+    for i in range(H):
+        for j in range(W):
+            a2 = amp[i, j] * amp[i, j]
+            v = s[i, j]
+            if v < zero:                         # np.maximum(s, 0): NaN stays NaN
+                v = zero
+            v = v * gain_k
+            v = v + read2_k
+            v = v + a2
+            conf[i, j] = zero if invalid[i, j] else a2 / v
+
+
+@njit(**_JIT)
+def interleave_cloud(depth, x_over_z, y_over_z, intensity, out):
+    """Organized x, y, z, intensity points ``out`` (H, W, 4) from depth along the optical axis
+    and each pixel's normalised coordinates; ``intensity`` (H, W) or an empty array (0).
+    Returns whether every depth is finite (PointCloud2's ``is_dense``)."""
+    H, W = depth.shape
+    has_i = intensity.size > 0
+    dense = True
+    for i in range(H):
+        for j in range(W):
+            d = depth[i, j]
+            if not np.isfinite(d):
+                dense = False
+            out[i, j, 0] = d * x_over_z[i, j]
+            out[i, j, 1] = d * y_over_z[i, j]
+            out[i, j, 2] = d
+            out[i, j, 3] = intensity[i, j] if has_i else np.float32(0.0)
+    return dense

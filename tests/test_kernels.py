@@ -1,0 +1,97 @@
+"""The fused kernels (politof_node/kernels.py) against the numpy expressions they replace:
+the same bits on every output, in every branch of the descatterer."""
+import dataclasses
+
+import numpy as np
+import pytest
+
+from politof_node import kernels
+from politof_node.config import load_calibration, load_settings
+from politof_node.estimator import Descatterer, estimate_state
+from politof_node.methods import geometry_for
+from politof_node.phasor import frame_from_taps
+from politof_node.sim import World
+
+FIELDS = ("depth", "amplitude", "confidence", "backscatter_amplitude", "backscatter_phase",
+          "flags", "phase", "offset")
+
+
+def test_numba_is_there():
+    # the setup installs numba (requirements.txt); without it the reference path runs and
+    # the comparisons below would compare numpy with itself
+    assert kernels.ENABLED
+
+
+def frames(fog, seed, calib, saturate=False, nan_px=False):
+    w = World.from_params(scene=2, fog=fog, width=96, height=72, seed=seed)
+    cap = w.capture()
+    taps = cap.taps.copy()
+    if saturate:
+        taps[0, :, 10:20, 10:30] = calib.saturation_dn + 5   # saturated taps
+    par = frame_from_taps(taps[1], cap.ambient[1], calib)
+    cro = frame_from_taps(taps[0], cap.ambient[0], calib)
+    if nan_px:
+        cro.re[5, 5] = np.nan
+        cro.s[6, 6] = np.nan
+        cro.s[7, 7] = -3.0                                    # offset below zero
+    return cap, par, cro
+
+
+def both(cap, par, cro, calib, settings, state=True, remove=True, confidence=True):
+    g = geometry_for(cap, calib, settings)
+    st = estimate_state(par, cro, g, calib, settings) if state else None
+    out = []
+    for fused in (True, False):
+        d = Descatterer(g, calib, settings)
+        d.fused = fused
+        d.set_state(st)
+        out.append(d.descatter(cro, remove=remove, confidence=confidence))
+    return out
+
+
+def assert_same(a, b):
+    for k in FIELDS:
+        x, y = getattr(a, k), getattr(b, k)
+        if x is None or y is None:
+            assert x is None and y is None, k
+            continue
+        assert x.dtype == y.dtype and x.shape == y.shape, k
+        assert np.array_equal(x, y, equal_nan=True), (k, np.nanmax(np.abs(
+            x.astype(np.float64) - y.astype(np.float64))))
+
+
+@pytest.mark.parametrize("fog", ["thin", "thick"])
+@pytest.mark.parametrize("confidence", [True, False])
+def test_descatter_same_bits(fog, confidence):
+    cal, st = load_calibration(), load_settings()
+    cap, par, cro = frames(fog, 1, cal, saturate=True, nan_px=True)
+    a, b = both(cap, par, cro, cal, st, confidence=confidence)
+    assert np.isfinite(a.depth).mean() > 0.5 and (a.flags & 1).any()      # saturated px
+    assert_same(a, b)
+
+
+@pytest.mark.parametrize("state,remove", [(False, True), (True, False)])
+def test_plain_branches_same_bits(state, remove):
+    cal, st = load_calibration(), load_settings()
+    cap, par, cro = frames("medium", 2, cal, nan_px=True)
+    a, b = both(cap, par, cro, cal, st, state=state, remove=remove)
+    assert_same(a, b)
+
+
+def test_unsmoothed_and_wiggle_table_same_bits():
+    cal = dataclasses.replace(load_calibration(), wiggle_path_m=[0.5, 1.0, 1.5, 2.0],
+                              wiggle_error_m=[0.004, -0.003, 0.002, 0.001])
+    st = dataclasses.replace(load_settings(), backscatter_smoothing_px=0)
+    cap, par, cro = frames("thick", 3, cal)
+    a, b = both(cap, par, cro, cal, st)
+    assert_same(a, b)
+
+
+def test_kernels_see_a_difference():
+    # a comparison that can fail: a changed input changes the fused result
+    cal, st = load_calibration(), load_settings()
+    cap, par, cro = frames("thick", 4, cal)
+    a, _ = both(cap, par, cro, cal, st)
+    cro.re *= np.float32(1.001)
+    c, _ = both(cap, par, cro, cal, st)
+    assert not np.array_equal(a.depth, c.depth, equal_nan=True)
