@@ -148,3 +148,58 @@ def interleave_cloud(depth, x_over_z, y_over_z, intensity, out):
             out[i, j, 2] = d
             out[i, j, 3] = intensity[i, j] if has_i else np.float32(0.0)
     return dense
+
+
+@njit(**_JIT)
+def signed_root(mr, mi, c, r, ur, ui, R, p, have_p, A, ok, disc_out, re_mu_out):
+    """The robust estimator's signed root of eq. (16) (``RobustDescatterer._root``):
+    ``A = r / max(den, 1e-6) * ok`` with ``ok = den > 1e-6``, ``den = sqrt(disc) - q``; also
+    ``disc`` and ``Re(m conj u)``. ``p = R^2 - 1`` is computed when ``have_p`` is False."""
+    H, W = mr.shape
+    zero = np.float32(0.0)
+    one = np.float32(1.0)
+    tiny = np.float32(1e-6)
+    for i in range(H):
+        for j in range(W):
+            rm = mr[i, j] * ur[i, j] + mi[i, j] * ui[i, j]
+            re_mu_out[i, j] = rm
+            Rij = R[i, j]
+            q = rm - c[i, j] * Rij
+            pij = p[i, j] if have_p else Rij * Rij - one
+            rij = r[i, j]
+            d = q * q - pij * rij
+            if d < zero:
+                d = zero
+            disc_out[i, j] = d
+            den = np.sqrt(d) - q
+            good = den > tiny
+            ok[i, j] = good
+            if den < tiny:                           # np.maximum(den, 1e-6): NaN stays
+                den = tiny
+            A[i, j] = (rij / den) * (one if good else zero)
+
+
+@njit(**_JIT)
+def root_weights(A, ok, disc, c, R, s, saturated, c0, c1, w):
+    """Inverse variance of the root (``RobustDescatterer._weights``):
+    ``disc / max((c - A R)^2 (c1 s+ + c0), 1e-12)``, zero where there is no root or a tap
+    saturated; ``ok`` loses the saturated pixels (in place)."""
+    H, W = A.shape
+    zero = np.float32(0.0)
+    one = np.float32(1.0)
+    floor = np.float32(1e-12)
+    for i in range(H):
+        for j in range(W):
+            zt = c[i, j] - A[i, j] * R[i, j]
+            zt = zt * zt
+            nv = s[i, j]
+            if nv < zero:
+                nv = zero
+            nv = nv * c1
+            nv = nv + c0
+            nv = nv * zt
+            if nv < floor:
+                nv = floor
+            good = ok[i, j] and not saturated[i, j]
+            ok[i, j] = good
+            w[i, j] = (disc[i, j] / nv) * (one if good else zero)

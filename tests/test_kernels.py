@@ -95,3 +95,28 @@ def test_kernels_see_a_difference():
     cro.re *= np.float32(1.001)
     c, _ = both(cap, par, cro, cal, st)
     assert not np.array_equal(a.depth, c.depth, equal_nan=True)
+
+
+@pytest.mark.parametrize("opts", [
+    {},                                                   # the robust defaults (guided A)
+    {"regularization": "box"},
+    {"regularization": "none", "noise_confidence": False},
+    {"truncate_iterations": 1},
+    {"k0_in_fog": 0.68, "forward_delay": {"coeffs_m": [-0.0035, 0.0253], "tau_max": 1.15}},
+])
+@pytest.mark.parametrize("confidence", [True, False])
+def test_robust_descatter_same_bits(opts, confidence):
+    from politof_node.robust import RobustDescatterer, estimate_state_robust, robust_settings_for
+    cal, st = load_calibration(), load_settings()
+    rs = robust_settings_for(cal, opts)
+    cap, par, cro = frames("thick", 5, cal, saturate=True, nan_px=True)
+    g = geometry_for(cap, cal, st)
+    state = estimate_state_robust(par, cro, g, cal, st, rs)
+    assert state.valid
+    out = []
+    for fused in (True, False):
+        d = RobustDescatterer(g, cal, st, rs)
+        d.fused = fused
+        d.set_state(state)
+        out.append(d.descatter(cro, confidence=confidence))
+    assert_same(*out)

@@ -46,7 +46,7 @@ from typing import Optional
 
 import numpy as np
 
-from .. import scattering
+from .. import kernels, scattering
 from ..config import Calibration, ConfigError, Settings
 from ..estimator import (INVALID, DescatterResult, Descatterer, ScatteringState,
                          per_pixel_sigma)
@@ -602,6 +602,13 @@ class RobustDescatterer(Descatterer):
         masked numpy ops cost ~2 ms each at VGA.
         """
         B = self._buf
+        if kernels.ENABLED and self.fused:
+            A = np.empty(mr.shape, np.float32)
+            ok, disc, re_mu = B("ok", bool), B("disc"), B("rm")
+            have_p = p is not None
+            kernels.signed_root(mr, mi, c, r, ur, ui, R, p if have_p else R, have_p, A, ok,
+                                disc, re_mu)
+            return A, ok, disc, re_mu
         re_mu = np.multiply(mr, ur, out=B("rm"))
         re_mu += np.multiply(mi, ui, out=B("t1"))
         q = np.multiply(c, R, out=B("q"))
@@ -626,6 +633,10 @@ class RobustDescatterer(Descatterer):
         and pA + q = -sqrt(disc)), with |z_T| = c - A R from eq. (16) itself; zero where
         there is no root or a tap saturated."""
         B = self._buf
+        if kernels.ENABLED and self.fused:
+            w = np.empty(A.shape, np.float32)
+            kernels.root_weights(A, ok, disc, c, R, s, sat, self._c0, self._c1, w)
+            return w
         zt = np.multiply(A, R, out=B("a2T"))
         np.subtract(c, zt, out=zt)                          # |z_T| = c - A R
         zt *= zt
@@ -754,6 +765,21 @@ class RobustDescatterer(Descatterer):
                 np.minimum(pe, self._phi_back, out=pe)
                 ur, ui, R = self._lookup(pe)
         amp, phase = cv2.cartToPolar(zr, zi)
+        if kernels.ENABLED and self.fused:
+            L = B("L")
+            kernels.unwrap_to_path(phase, self._phi_min_mod, self._phi_min,
+                                   np.float32(2 * np.pi), self._mpr, L)
+            if self._delay is not None:
+                L -= self._delay.path_bias_m(self.state.sigma, phase, self._phi0_f32)
+            flags = nob.view(np.uint8) << 3              # NO_BACKSCATTER
+            depth = np.empty(g.shape, np.float32)
+            invalid = B("inv", bool)
+            kernels.depth_and_flags(L, g.vb, np.float32(g.b2), self._half_vz,
+                                    np.float32(g.min_depth_m), np.float32(g.max_depth_m),
+                                    cross.saturated, m2, self._min_amp2, np.uint8(INVALID),
+                                    flags, depth, invalid)
+            return self._result(cross, A, ur, ui, iters, amp, phase, depth, flags, invalid,
+                                wsum, confidence)
         self._unwrap(phase)
         L = np.multiply(phase, self._mpr, out=B("L"))
         if self._delay is not None:
@@ -772,6 +798,13 @@ class RobustDescatterer(Descatterer):
         flags |= (~inside).view(np.uint8) << 4           # PHASE_RANGE (NaN included)
         invalid = np.not_equal(flags & INVALID, 0, out=B("inv", bool))
         np.copyto(depth, np.float32(np.nan), where=invalid)
+        return self._result(cross, A, ur, ui, iters, amp, phase, depth, flags, invalid, wsum,
+                            confidence)
+
+    def _result(self, cross, A, ur, ui, iters, amp, phase, depth, flags, invalid, wsum,
+                confidence: bool) -> DescatterResult:
+        """The backscatter phase and the confidence of :meth:`descatter`'s result."""
+        B = self._buf
         psi = self._psi if iters == 0 else np.arctan2(ui, ur).astype(np.float32)
         if not confidence:
             return DescatterResult(depth=depth, amplitude=amp, confidence=None,
