@@ -68,8 +68,11 @@ frame id):
   ``dehazed/image`` (32FC1)              instant-dehazing intensity of each pair [DN]
                                          (seed 001), header of the pair's cross frame
   ``scattering_state`` (politof_node/ScatteringState, latched)  each new state
-  ``/diagnostics`` (diagnostic_msgs/DiagnosticArray)  rates, latency, processing time,
-                                         dropped frames, state, malformed messages by reason
+  ``/diagnostics`` (diagnostic_msgs/DiagnosticArray)  rates, input latency (stamp -> taps
+                                         received) and latency (stamp -> outputs
+                                         published), processing time by stage, dropped
+                                         frames, state, garbage-collector pauses,
+                                         malformed messages by reason
 """
 from __future__ import annotations
 
@@ -146,6 +149,7 @@ class ProcessingNode:
         self.rate_in = RateMeter()
         self.rate_depth = RateMeter()
         self.latency = Window()          # header stamp -> outputs published [s]
+        self.latency_in = Window()       # header stamp -> taps in the callback [s]
         self.proc_time = Window()        # decode + process + publish [s]
         self.stage_time = {k: Window() for k in ("decode", "compute", "publish")}
         self.last_error = ""
@@ -192,8 +196,10 @@ class ProcessingNode:
 
     # -- callback: classify and hand over, nothing else ---------------------------------------
     def _on_taps(self, msg) -> None:
+        import rospy
         from .taps import classify
         self.rate_in.tick()
+        self.latency_in.add((rospy.Time.now() - msg.header.stamp).to_sec())
         kind = classify(msg, self.cfg.angle_tolerance_deg)
         if kind is None:
             self.malformed.inc("unknown_angle")
@@ -381,6 +387,8 @@ class ProcessingNode:
         stat.add("method", c.method)
         stat.add("taps rate [Hz]", f"{self.rate_in.rate_hz():.2f}")
         stat.add("depth rate [Hz]", f"{r_out:.2f}")
+        stat.add("input latency p50 [ms]", f"{1000 * self.latency_in.percentile(50):.1f}")
+        stat.add("input latency p99 [ms]", f"{1000 * self.latency_in.percentile(99):.1f}")
         stat.add("latency p50 [ms]", f"{1000 * self.latency.percentile(50):.1f}")
         stat.add("latency p99 [ms]", f"{1000 * p99:.1f}")
         stat.add("processing p50 [ms]", f"{1000 * self.proc_time.percentile(50):.1f}")
