@@ -255,6 +255,18 @@ class Descatterer:
     #: expressions of :meth:`descatter`, the reference the kernels are tested against
     fused: bool = True
 
+    def _depth_flags(self, L, cross: Frame, m2, flags):
+        """(depth [m] new array, invalid mask) from the path ``L`` by the fused kernel;
+        ``flags`` gains PHASE_RANGE, SATURATED and LOW_AMPLITUDE in place."""
+        g = self.geometry
+        depth = np.empty(g.shape, np.float32)
+        invalid = self._buf("inv", bool)
+        kernels.depth_and_flags(L, g.vb, np.float32(g.b2), self._half_vz,
+                                np.float32(g.min_depth_m), np.float32(g.max_depth_m),
+                                cross.saturated, m2, self._min_amp2, np.uint8(INVALID),
+                                flags, depth, invalid)
+        return depth, invalid
+
     def _finish(self, cross: Frame, A, zr, zi, m2, flags, confidence: bool) -> DescatterResult:
         """The fused tail of :meth:`descatter`: target phasor -> phase -> path -> depth,
         flags and confidence (the numpy branch's operations, kernels.py)."""
@@ -266,12 +278,7 @@ class Descatterer:
         kernels.unwrap_to_path(phase, self._phi_min_mod, self._phi_min,
                                np.float32(2 * np.pi), self._mpr, L)
         L = apply_wiggle(L, self.calib)                  # no-op without a wiggling table
-        depth = np.empty(g.shape, np.float32)
-        invalid = B("inv", bool)
-        kernels.depth_and_flags(L, g.vb, np.float32(g.b2), self._half_vz,
-                                np.float32(g.min_depth_m), np.float32(g.max_depth_m),
-                                cross.saturated, m2, self._min_amp2, np.uint8(INVALID),
-                                flags, depth, invalid)
+        depth, invalid = self._depth_flags(L, cross, m2, flags)
         conf = None
         if confidence:
             conf = np.empty(g.shape, np.float32)

@@ -38,13 +38,7 @@ def _pair(text: str):
 
 def _captures(paths) -> list:
     """Captures from files and directories (every ``*.npz`` in a directory, sorted)."""
-    files: List[Path] = []
-    for x in paths:
-        p = Path(x)
-        files.extend(sorted(p.glob("*.npz")) if p.is_dir() else [p])
-    if not files:
-        raise CaptureError(f"no .npz captures in {', '.join(map(str, paths))}")
-    return [load_capture(p) for p in files]
+    return [load_capture(p) for p in _capture_files(paths)]
 
 
 def _finish(a, result: Result) -> int:
@@ -138,6 +132,7 @@ def cmd_polarizer_zero(a) -> int:
 
 
 def _capture_files(paths) -> List[Path]:
+    """The capture files named: files as they are, directories as their ``*.npz``, sorted."""
     files: List[Path] = []
     for x in paths:
         p = Path(x)

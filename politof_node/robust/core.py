@@ -772,12 +772,7 @@ class RobustDescatterer(Descatterer):
             if self._delay is not None:
                 L -= self._delay.path_bias_m(self.state.sigma, phase, self._phi0_f32)
             flags = nob.view(np.uint8) << 3              # NO_BACKSCATTER
-            depth = np.empty(g.shape, np.float32)
-            invalid = B("inv", bool)
-            kernels.depth_and_flags(L, g.vb, np.float32(g.b2), self._half_vz,
-                                    np.float32(g.min_depth_m), np.float32(g.max_depth_m),
-                                    cross.saturated, m2, self._min_amp2, np.uint8(INVALID),
-                                    flags, depth, invalid)
+            depth, invalid = self._depth_flags(L, cross, m2, flags)
             return self._result(cross, A, ur, ui, iters, amp, phase, depth, flags, invalid,
                                 wsum, confidence)
         self._unwrap(phase)
