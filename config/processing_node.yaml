@@ -1,6 +1,7 @@
 # processing_node parameters (politof_node/ros/processing_node.py lists them all); the
 # estimator's own settings stay in processing.yaml and the calibration in calibration.yaml.
 method: polarimetric          # or a baseline: cross, parallel, conventional, ... (politof methods)
+robust: {}                    # robust methods' options, e.g. {regularization: box} (RobustSettings)
 angle_tolerance_deg: 1.0      # angles within this of 0 / 90 deg (mod 180) are parallel / cross
 max_pair_gap_s: 60.0          # parallel and cross frames further apart are not paired [s]
 publish_without_state: false  # plain cross depth before the first parallel frame
