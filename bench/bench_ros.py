@@ -386,7 +386,7 @@ def report(res):
     d = res.get("node_diagnostics") or {}
     if d:
         print("processing node's own figures: " + ", ".join(
-            f"{k} {d[k]}" for k in ("input latency p50 [ms]", "input latency p99 [ms]",
+            f"{k} {d[k]}" for k in ("robust options", "input latency p50 [ms]", "input latency p99 [ms]",
                                     "decode p50 [ms]", "compute p50 [ms]", "publish p50 [ms]",
                                     "processing p50 [ms]", "processing p99 [ms]",
                                     "latency p99 [ms]", "dropped cross", "dropped parallel",

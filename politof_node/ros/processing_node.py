@@ -155,6 +155,18 @@ class ProcessingNode:
         self.last_error = ""
         self._stop = threading.Event()
         self.gc = GcPauses()
+        self._robust_summary = ""
+        if self.core.robust is not None:
+            import dataclasses
+            from ..robust.core import RobustSettings
+            base = RobustSettings()
+            self._robust_summary = ", ".join(
+                f"{f.name}={getattr(self.core.robust, f.name)!r}"
+                for f in dataclasses.fields(base)
+                if f.name != "forward_delay"
+                and getattr(self.core.robust, f.name) != getattr(base, f.name)) or "defaults"
+            if self.core.robust.forward_delay is not None:
+                self._robust_summary += ", forward delay table"
 
         q = 2
         P = rospy.Publisher
@@ -385,6 +397,8 @@ class ProcessingNode:
             text += f"; p99 latency {1000 * p99:.0f} ms"
         stat.summary(level, text)
         stat.add("method", c.method)
+        if self.core.robust is not None:
+            stat.add("robust options", self._robust_summary)
         stat.add("taps rate [Hz]", f"{self.rate_in.rate_hz():.2f}")
         stat.add("depth rate [Hz]", f"{r_out:.2f}")
         stat.add("input latency p50 [ms]", f"{1000 * self.latency_in.percentile(50):.1f}")
