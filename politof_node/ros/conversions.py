@@ -31,9 +31,11 @@ from ..units import depth_m_to_mm_u16
 
 #: ``buff_size`` of the subscribers to frame-sized topics. rospy allocates this many bytes for
 #: every ``recv`` of the connection, so a buffer far larger than a message costs CPU in
-#: allocation alone; a message larger than it is simply read in more calls. Measured with
-#: 4.9 MB clouds at 30 Hz over loopback (receiver CPU per message): 4.8 ms at 4 MiB, 7.6 ms
-#: at 8 MiB, 5.9 ms at 64 MiB, 5.3 ms at 2 MiB.
+#: allocation alone; a message larger than it is simply read in more calls. 4 MiB holds a
+#: whole VGA taps message (3 MB). ``python bench/bench_transport.py`` (4.9 MB clouds at 30 Hz
+#: over loopback): 64 MiB was the slowest and most costly in every run (subscriber CPU 9.5 ms
+#: per message against 7.0-8.0 ms for 64 KiB to 8 MiB, which differed by less than the spread
+#: between runs).
 RECV_BUFF_SIZE = 1 << 22
 
 #: encoding -> (numpy dtype, channels)
