@@ -32,6 +32,32 @@ _JIT = dict(nogil=True, cache=True, fastmath=False, error_model="numpy")
 
 
 @njit(**_JIT)
+def taps_to_frame(taps, ambient, o0, o1, o2, o3, sgn, sat_level, re, im, s, sat):
+    """One capture's phasor parts, offset and saturation from its raw taps (4, H, W) uint16:
+    ``re = (I0 - I2) / 2``, ``im = sgn (I1 - I3)`` (``sgn`` = phase sign / 2), ``s = (I0 + I1
+    + I2 + I3) / 4 - ambient``, ``sat = max_k I_k >= sat_level`` (``I_k = taps[o_k]``).
+
+    Every step before the ambient subtraction is exact in float32 (integers below 2^18 and
+    their halves and quarters), so the result has the bits of phasor.py's cv2/numpy passes,
+    whose float32 or float64 products and sums are just as exact; the one rounding, ``s -
+    ambient``, is the same float32 subtraction there."""
+    H, W = ambient.shape
+    quarter = np.float32(0.25)
+    half = np.float32(0.5)
+    for i in range(H):
+        for j in range(W):
+            a0, a1 = taps[o0, i, j], taps[o1, i, j]
+            a2, a3 = taps[o2, i, j], taps[o3, i, j]
+            f0, f1 = np.float32(a0), np.float32(a1)
+            f2, f3 = np.float32(a2), np.float32(a3)
+            re[i, j] = (f0 - f2) * half
+            im[i, j] = (f1 - f3) * sgn
+            s[i, j] = ((f0 + f1) + (f2 + f3)) * quarter - np.float32(ambient[i, j])
+            top = max(max(a0, a1), max(a2, a3))
+            sat[i, j] = np.float64(top) >= sat_level
+
+
+@njit(**_JIT)
 def amplitude_root(mr, mi, s, ur, ui, R, p, k0, m2, A, nob, ok):
     """|m|^2 into ``m2``; eq. (16)'s root ``A = r / (sqrt(q^2 - p r) - q)`` with
     ``q = Re(m conj(u)) - c R``, ``r = c^2 - |m|^2``, ``c = k0 s``, where it exists

@@ -68,10 +68,16 @@ def phasor_parts(taps, ambient, calib: Calibration):
         s += i3
         s *= np.float32(0.25)
         s -= amb
+    re, im = _rotate(re, im, calib)
+    return re, im, s
+
+
+def _rotate(re, im, calib: Calibration):
+    """The calibration's phase offset applied to the phasor parts (none: unchanged)."""
     if calib.phase_offset_rad:
         c, s_ = np.float32(np.cos(calib.phase_offset_rad)), np.float32(np.sin(calib.phase_offset_rad))
         re, im = re * c + im * s_, im * c - re * s_
-    return re, im, s
+    return re, im
 
 
 def phasor_from_taps(taps, ambient, calib: Calibration):
@@ -83,10 +89,29 @@ def phasor_from_taps(taps, ambient, calib: Calibration):
     return z, s
 
 
-def frame_from_taps(taps, ambient, calib: Calibration) -> Frame:
-    """:class:`Frame` of one polarizer state from taps (4, H, W) and ambient (H, W) [DN]."""
+def frame_from_taps(taps, ambient, calib: Calibration, fused: bool = True) -> Frame:
+    """:class:`Frame` of one polarizer state from taps (4, H, W) and ambient (H, W) [DN].
+
+    Raw uint16 taps (the sensor's and the ROS messages') take one fused pass
+    (:func:`politof_node.kernels.taps_to_frame`, the same bits); anything else the passes
+    of :func:`phasor_parts` (also with ``fused=False``: the reference the kernel is tested
+    against)."""
+    from . import kernels
+    t = np.asarray(taps)
+    amb = np.asarray(ambient)
+    if (fused and kernels.ENABLED and t.dtype == np.uint16 and t.ndim == 3 and t.shape[0] == 4
+            and amb.shape == t.shape[1:] and amb.dtype in (np.uint16, np.float32)):
+        shape = amb.shape
+        re, im, s = (np.empty(shape, np.float32) for _ in range(3))
+        sat = np.empty(shape, bool)
+        o = [int(k) for k in calib.tap_order]
+        kernels.taps_to_frame(t, amb, o[0], o[1], o[2], o[3],
+                              np.float32(0.5 * calib.phase_sign),
+                              float(calib.saturation_dn), re, im, s, sat)
+        re, im = _rotate(re, im, calib)
+        return Frame(re=re, im=im, s=s, saturated=sat)
     re, im, s = phasor_parts(taps, ambient, calib)
-    t = np.asarray(taps)        # compared as they came (uint16 DN): no second float copy
+    # compared as they came (uint16 DN): no second float copy
     if t.ndim == 3 and t.shape[0] == 4 and t.dtype in (np.uint16, np.float32):
         import cv2
         top = cv2.max(cv2.max(t[0], t[1]), cv2.max(t[2], t[3]))

@@ -120,3 +120,49 @@ def test_robust_descatter_same_bits(opts, confidence):
         d.set_state(state)
         out.append(d.descatter(cro, confidence=confidence))
     assert_same(*out)
+
+
+def raw_taps(seed, H=48, W=64, ambient_dtype=np.float32):
+    """uint16 taps as the sensor and the ROS messages carry them, some of them saturated,
+    and an ambient frame (a mean of several frames, so fractional, or raw uint16)."""
+    rng = np.random.default_rng(seed)
+    taps = rng.integers(0, 4096, size=(4, H, W), dtype=np.uint16)
+    taps[rng.integers(0, 4), :3, :5] = 4095
+    if ambient_dtype == np.uint16:
+        amb = rng.integers(0, 300, size=(H, W), dtype=np.uint16)
+    else:
+        amb = (rng.integers(0, 1200, size=(H, W)) / np.float32(4)).astype(np.float32)
+        amb[0, 0] = np.float32(1) / np.float32(3)        # a value with a rounding in s
+    return taps, amb
+
+
+@pytest.mark.parametrize("ambient_dtype", [np.float32, np.uint16])
+@pytest.mark.parametrize("order,sign,offset", [([0, 1, 2, 3], 1, 0.0), ([2, 3, 0, 1], -1, 0.0),
+                                               ([1, 0, 3, 2], 1, 0.3)])
+def test_taps_kernel_gives_the_bits_of_the_cv2_and_numpy_passes(ambient_dtype, order, sign,
+                                                                offset):
+    cal = dataclasses.replace(load_calibration(), tap_order=order, phase_sign=sign,
+                              phase_offset_rad=offset, saturation_dn=4000.0)
+    taps, amb = raw_taps(3, ambient_dtype=ambient_dtype)
+    fused = frame_from_taps(taps, amb, cal)
+    ref = frame_from_taps(taps, amb, cal, fused=False)
+    for k in ("re", "im", "s", "saturated"):
+        x, y = getattr(fused, k), getattr(ref, k)
+        assert x.dtype == y.dtype and x.shape == y.shape, k
+        assert np.array_equal(x, y), k
+    assert fused.saturated.any() and not fused.saturated.all()
+    # and the numpy branch of phasor_parts (non-contiguous taps) agrees too
+    ref2 = frame_from_taps(np.asfortranarray(taps), amb, cal, fused=False)
+    assert np.array_equal(ref2.s, fused.s) and np.array_equal(ref2.re, fused.re)
+
+
+def test_taps_kernel_runs_for_raw_taps_only(monkeypatch):
+    cal = load_calibration()
+    taps, amb = raw_taps(4)
+    calls = []
+    real = kernels.taps_to_frame
+    monkeypatch.setattr(kernels, "taps_to_frame", lambda *a: calls.append(1) or real(*a))
+    frame_from_taps(taps, amb, cal)
+    assert calls == [1]
+    frame_from_taps(taps.astype(np.float32), amb, cal)    # float taps: the cv2 passes
+    assert calls == [1]
