@@ -55,6 +55,9 @@ def main(argv=None) -> int:
     p.add_argument("--buff", type=int, action="append", help="subscriber buff_size [bytes]")
     p.add_argument("--messages", type=int, default=300)
     p.add_argument("--rate", type=float, default=30.0)
+    p.add_argument("--receive", choices=("rospy", "fast", "both"), default="both",
+                   help="the subscriber's receive path: rospy's own, or "
+                        "politof_node.ros.transport's single read (default: both, in turn)")
     p.add_argument("--role", default="bench", help=argparse.SUPPRESS)
     a = p.parse_args(argv)
     if a.role == "publish":
@@ -63,7 +66,13 @@ def main(argv=None) -> int:
     with RosMaster() as master:
         init_test_node(master, "transport")
         import rospy
-        for bs in sizes:
+        from politof_node.ros import transport
+        paths = ("rospy", "fast") if a.receive == "both" else (a.receive,)
+        for path, bs in [(p_, b_) for p_ in paths for b_ in sizes]:
+            if path == "fast":
+                transport.install()
+            else:
+                transport.uninstall()
             lat = []
 
             def cb(msg, lat=lat):
@@ -81,7 +90,7 @@ def main(argv=None) -> int:
             time.sleep(0.5)
             pub = json.loads(r.stdout.strip().splitlines()[-1]) if r.stdout.strip() else {}
             l = np.array(lat[20:]) * 1000
-            print(f"buff_size {bs:>9d}: {len(lat)} received, latency p50 "
+            print(f"{path:5s} receive, buff_size {bs:>9d}: {len(lat)} received, latency p50 "
                   f"{np.percentile(l, 50):.1f} ms, p99 {np.percentile(l, 99):.1f} ms; "
                   f"subscriber CPU {cpu:.1f} ms, publisher CPU "
                   f"{pub.get('cpu_ms', float('nan')):.1f} ms per message", flush=True)
