@@ -146,13 +146,15 @@ def cpu_s(pid: int) -> float:
     return (int(f[11]) + int(f[12])) / os.sysconf("SC_CLK_TCK")
 
 
-def node_config_args(args, master) -> dict:
-    """Launch arguments for ``--set key=value``: the processing node's YAML with those keys
-    replaced, written next to the master's logs."""
-    if not args.set:
+def node_config_args(args, master, timing_log: str = "") -> dict:
+    """Launch arguments for ``--set key=value`` (and the node's ``timing_log``): the
+    processing node's YAML with those keys replaced, written next to the master's logs."""
+    if not args.set and not timing_log:
         return {}
     import yaml
     cfg = yaml.safe_load((REPO / "config" / "processing_node.yaml").read_text())
+    if timing_log:
+        cfg["timing_log"] = timing_log
     for kv in args.set:
         key, _, value = kv.partition("=")
         if key not in cfg:
@@ -161,7 +163,8 @@ def node_config_args(args, master) -> dict:
         cfg[key] = yaml.safe_load(value)
     path = master.home / "processing_node.yaml"
     path.write_text(yaml.safe_dump(cfg))
-    print("processing node parameters changed: " + ", ".join(args.set), flush=True)
+    if args.set:
+        print("processing node parameters changed: " + ", ".join(args.set), flush=True)
     return {"processing_node_config": str(path)}
 
 
@@ -237,9 +240,10 @@ def run_publisher(args, master):
     import subprocess
     from sensor_msgs.msg import Image, PointCloud2
 
+    timing = master.home / "processing_timing.csv"
     launch = Launch(master, "politof.launch", ns="bench", driver="false",
                     cloud=str(args.cloud).lower(), method=args.method,
-                    **node_config_args(args, master)).start()
+                    **node_config_args(args, master, str(timing))).start()
     pub_proc = None
     try:
         depth = Arrivals("/bench/depth/image", Image)
@@ -312,7 +316,45 @@ def run_publisher(args, master):
                            points_arrival=tp.tolist(), points_stamp=sp.tolist()),
                message_mb={"depth/image": float(np.median(depth.sizes or [0])) / 1e6,
                            "depth/points": float(np.median(points.sizes or [0])) / 1e6})
+    res["stages_ms"] = stage_figures(timing, td, sd, tp, sp, t_warm)
     return res
+
+
+#: the latency to points cut at the node's timing_log columns, then the consumer's arrivals
+STAGES = (("taps in", "stamp", "callback"), ("waiting for the worker", "callback", "worker"),
+          ("decode + compute", "worker", "computed"), ("depth published", "computed",
+                                                       "depth_published"),
+          ("cloud built + published", "depth_published", "published"),
+          ("depth: published -> received", "depth_published", "depth_rx"),
+          ("points: published -> received", "published", "points_rx"))
+
+
+def stage_figures(path, td, sd, tp, sp, t_warm) -> dict:
+    """p50 / p90 / p99 [ms] of each stage of :data:`STAGES` over the measured frames, from the
+    node's ``timing_log`` (ROS clock = wall clock here) joined with the arrivals by stamp."""
+    try:
+        rows = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+    except (OSError, ValueError):
+        return {}
+    if rows.size == 0:
+        return {}
+    cols = dict(zip(("seq_id", "stamp", "callback", "worker", "computed", "depth_published",
+                     "published"), rows.T))
+    key = lambda x: np.round(np.asarray(x) * 1e6).astype(np.int64)
+    d_rx = dict(zip(key(sd), td))
+    p_rx = dict(zip(key(sp), tp))
+    k = key(cols["stamp"])
+    have = np.array([(a in d_rx and b in p_rx) for a, b in zip(k, k)], bool)
+    cols = {n: v[have] for n, v in cols.items()}
+    cols["depth_rx"] = np.array([d_rx[a] for a in k[have]])
+    cols["points_rx"] = np.array([p_rx[a] for a in k[have]])
+    sel = cols["points_rx"] >= t_warm
+    out = {}
+    for name, a, b in STAGES:
+        x = 1000 * (cols[b] - cols[a])[sel]
+        if x.size:
+            out[name] = {q: float(np.percentile(x, int(q[1:]))) for q in ("p50", "p90", "p99")}
+    return out
 
 
 def run_driver(args, master):
@@ -383,6 +425,11 @@ def report(res):
               f"({100 * c['consumer_core_share']:.0f} %); {os.cpu_count()} cores, load "
               f"average {os.getloadavg()[0]:.2f}; both cores {100 * c['machine_busy']:.0f} % "
               f"busy, {100 * c['machine_steal']:.1f} % taken by the hypervisor (steal)")
+    st = res.get("stages_ms") or {}
+    if st:
+        print("where the latency goes (the node's timing_log; p50 / p90 / p99 ms):")
+        for name, q in st.items():
+            print(f"  {name:32s} {q['p50']:6.1f} {q['p90']:6.1f} {q['p99']:6.1f}")
     d = res.get("node_diagnostics") or {}
     if d:
         print("processing node's own figures: " + ", ".join(
@@ -460,6 +507,10 @@ def main(argv=None) -> int:
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="a processing node parameter for this run (repeatable), e.g. "
                         "--set gil_switch_interval_s=0.005")
+    p.add_argument("--consumer-receive", choices=("fast", "rospy"), default="fast",
+                   help="this process's receive path for depth and points: one socket read "
+                        "per message (politof_node.ros.transport, as a C++ consumer reads) "
+                        "or rospy's piecewise reads")
     p.add_argument("--json", help="write the figures to this file")
     p.add_argument("--role", choices=("bench", "publish"), default="bench",
                    help=argparse.SUPPRESS)
@@ -471,6 +522,9 @@ def main(argv=None) -> int:
         return publish_role(args)
     if args.repeat > 1:
         return repeat_runs(args, list(sys.argv[1:] if argv is None else argv))
+    if args.consumer_receive == "fast":
+        from politof_node.ros import transport
+        transport.install()
     with RosMaster() as master:
         init_test_node(master, "bench")
         run = run_publisher if args.source == "publisher" else run_driver

@@ -15,6 +15,8 @@ Parameters (private, ``~name``):
   ``normal_radius_m`` (float, 0.05)      search radius for normals [m]
   ``normal_max_neighbors`` (int, 30)     at most this many neighbours per normal
   ``min_points`` (int, 10)               fewer finite points: publish the cloud unfiltered
+  ``fast_receive`` (bool, true)          read each cloud with one socket read
+                                         (politof_node.ros.transport)
 
 Subscribes:
   ``depth/points`` (sensor_msgs/PointCloud2)   organized cloud of processing_node
@@ -50,6 +52,7 @@ class CloudNodeConfig:
     normal_radius_m: float = 0.05
     normal_max_neighbors: int = 30
     min_points: int = 10
+    fast_receive: bool = True
 
 
 def filter_cloud(xyz: np.ndarray, intensity: Optional[np.ndarray], cfg: CloudNodeConfig):
@@ -215,6 +218,9 @@ def main(argv=None) -> int:
     except ConfigError as e:
         rospy.logfatal(f"cloud_node: {e}")
         return 2
+    if cfg.fast_receive:
+        from . import transport
+        transport.install()
     CloudNode(cfg)
     rospy.spin()
     return 0

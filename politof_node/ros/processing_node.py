@@ -48,6 +48,21 @@ Parameters (private, ``~name``):
                                          while the receiving and sending threads wait
                                          (Python's default is 0.005; bench/bench_ros.py
                                          measures both, docs/ROS.md)
+  ``fast_receive`` (bool, true)           read each large message with one socket read
+                                         (politof_node.ros.transport) instead of rospy's
+                                         piecewise reads; same messages, fewer interpreter
+                                         lock hand-overs
+  ``freeze_gc_after_frames`` (int, 30)   after this many frames (and the first state), one
+                                         full garbage collection, then ``gc.freeze()``: the
+                                         start-up's objects (numba, LLVM, rospy: hundreds of
+                                         thousands) leave the collector's generations, so a
+                                         later full collection walks only what came after
+                                         instead of pausing every thread for ~100 ms.
+                                         0: never
+  ``timing_log`` (str, '')               append one CSV line per published cross frame to
+                                         this file: its timeline on the ROS clock
+                                         (:data:`TIMING_HEADER`); bench/bench_ros.py reads it
+                                         to show where the latency goes. '': none
   ``diagnostic_period`` (float, 1.0)     diagnostic_updater's publishing period [s]
 
 Subscribes:
@@ -111,6 +126,16 @@ class ProcessingNodeConfig:
     queue_size: int = 4
     publish_thread: bool = False
     gil_switch_interval_s: float = 0.001
+    fast_receive: bool = True
+    timing_log: str = ""
+    freeze_gc_after_frames: int = 30
+
+
+#: columns of ``timing_log`` [s]: the output's header stamp; then, for the message that
+#: triggered it (the frame itself, or for a cross frame held until its pair was complete, the
+#: parallel frame), in the callback, decoding begun, computed; the output's depth image
+#: published, every output published
+TIMING_HEADER = "seq_id,stamp,callback,worker,computed,depth_published,published"
 
 
 def load_processing_config(cfg: ProcessingNodeConfig):
@@ -155,6 +180,13 @@ class ProcessingNode:
         self.last_error = ""
         self._stop = threading.Event()
         self.gc = GcPauses()
+        self._timing = None
+        if cfg.timing_log:
+            self._timing = open(cfg.timing_log, "a", buffering=1 << 16)
+            if self._timing.tell() == 0:
+                self._timing.write(TIMING_HEADER + "\n")
+        self._frames = 0
+        self._pending_freeze = False
         self._robust_summary = ""
         if self.core.robust is not None:
             import dataclasses
@@ -216,7 +248,7 @@ class ProcessingNode:
         if kind is None:
             self.malformed.inc("unknown_angle")
             return
-        self.slots.put(kind, msg)
+        self.slots.put(kind, (msg, rospy.get_time()))
 
     # -- what is listened to ---------------------------------------------------------------
     def wants(self) -> Set[str]:
@@ -244,7 +276,8 @@ class ProcessingNode:
             got = self.slots.get(timeout=0.2)
             if got is None:
                 continue
-            _, msg = got
+            _, (msg, t_cb) = got
+            times = [msg.header.stamp.to_sec(), t_cb, rospy.get_time()] if self._timing else None
             t0 = time.monotonic()
             try:
                 frame = decode_taps(msg, self.cfg.angle_tolerance_deg)
@@ -260,15 +293,32 @@ class ProcessingNode:
                 self._processing_error(msg, e)
                 continue
             t2 = time.monotonic()
+            if times is not None:
+                times.append(rospy.get_time())
             self.stage_time["decode"].add(t1 - t0)
             self.stage_time["compute"].add(t2 - t1)
             if outs and self.cfg.publish_thread:
                 # a bounded hand-over: building and sending the messages of frame n overlaps
                 # the arithmetic of frame n + 1; when publishing falls behind, the worker
                 # waits here and the newest-frame slots drop the stale input instead
-                self._outq.put((msg.seq_id, t0, outs))
+                self._outq.put((msg.seq_id, t0, outs, times))
             elif outs:
-                self._publish_all(msg.seq_id, t0, outs)
+                self._publish_all(msg.seq_id, t0, outs, times)
+            self._frames += 1
+            if self._frames == self.cfg.freeze_gc_after_frames:
+                self._pending_freeze = True
+            if self._pending_freeze and self.core.state is not None:
+                self._freeze_gc()
+
+    def _freeze_gc(self) -> None:
+        import gc
+        import rospy
+        self._pending_freeze = False
+        t = time.monotonic()
+        gc.collect()
+        gc.freeze()
+        rospy.loginfo(f"processing_node: {gc.get_freeze_count()} start-up objects frozen "
+                      f"out of the garbage collector ({1000 * (time.monotonic() - t):.0f} ms)")
 
     def _processing_error(self, msg, e) -> None:
         import rospy
@@ -281,13 +331,14 @@ class ProcessingNode:
         import queue
         while not self._stop.is_set():
             try:
-                seq, t0, outs = self._outq.get(timeout=0.2)
+                seq, t0, outs, times = self._outq.get(timeout=0.2)
             except queue.Empty:
                 continue
-            self._publish_all(seq, t0, outs)
+            self._publish_all(seq, t0, outs, times)
 
-    def _publish_all(self, seq: int, t0: float, outs) -> None:
-        """Build and send the messages of one input frame (``t0``: when its decoding began)."""
+    def _publish_all(self, seq: int, t0: float, outs, times=None) -> None:
+        """Build and send the messages of one input frame (``t0``: when its decoding began;
+        ``times``: its timeline so far, for ``timing_log``)."""
         import rospy
         t2 = time.monotonic()
         try:
@@ -295,7 +346,7 @@ class ProcessingNode:
                 if isinstance(o, StateOutput):
                     self._publish_state(o)
                 elif isinstance(o, CrossOutput):
-                    self._publish_cross(o)
+                    self._publish_cross(o, times)
         except Exception as e:  # e.g. publishing while shutting down
             self.malformed.inc("processing_error")
             self.last_error = f"publishing: {type(e).__name__}: {e}"
@@ -331,7 +382,8 @@ class ProcessingNode:
         if o.dehazed is not None:
             self.pub["dehazed/image"].publish(image_msg(o.dehazed, "32FC1", o.cross.header))
 
-    def _publish_cross(self, o: CrossOutput) -> None:
+    def _publish_cross(self, o: CrossOutput, times=None) -> None:
+        import rospy
         from ..units import depth_m_to_mm_u16
         from .conversions import depth_cloud_msg, image_msg
         h = o.frame.header
@@ -343,6 +395,8 @@ class ProcessingNode:
             if n.get("depth/image_raw"):
                 self.pub["depth/image_raw"].publish(
                     image_msg(depth_m_to_mm_u16(im["depth"]), "16UC1", h))
+            if times is not None:
+                times.append(rospy.get_time())
             if n.get("depth/points"):
                 xz, yz = self._xn(o.geometry)
                 self.pub["depth/points"].publish(
@@ -360,6 +414,11 @@ class ProcessingNode:
                 self.pub[topic].publish(image_msg(im[key], enc, h))
         self.rate_depth.tick()
         self.latency.add(self._latency_now(h))
+        if times is not None and len(times) == 5:
+            times[0] = h.stamp.to_sec()                  # a held cross frame's own stamp
+            times.append(rospy.get_time())
+            self._timing.write(f"{o.frame.seq_id}," + ",".join(f"{t:.6f}" for t in times) + "\n")
+            self._timing.flush()
 
     def _xn(self, g):
         """float32 x/z, y/z (H, W) of a geometry's pixels (cached: float64 -> float32 once)."""
@@ -410,6 +469,8 @@ class ProcessingNode:
         for k, w in self.stage_time.items():
             stat.add(f"{k} p50 [ms]", f"{1000 * w.percentile(50):.1f}")
         gc2 = list(self.gc.last_ms)
+        import gc
+        stat.add("gc frozen objects", str(gc.get_freeze_count()))
         stat.add("gc full collections", str(self.gc.count[2]))
         stat.add("gc full collection max [ms]", f"{self.gc.max_ms[2]:.1f}")
         stat.add("gc young collection max [ms]", f"{max(self.gc.max_ms[:2]):.1f}")
@@ -443,6 +504,11 @@ class ProcessingNode:
 
     def shutdown(self) -> None:
         self._stop.set()
+        if self._timing is not None:
+            try:
+                self._timing.flush()
+            except ValueError:
+                pass
         self.slots.close()
         if self._state_executor is not None:
             self._state_executor.shutdown(wait=False)
@@ -459,6 +525,11 @@ def main(argv=None) -> int:
         if not cfg.gil_switch_interval_s > 0:
             raise ConfigError("gil_switch_interval_s: must be > 0")
         sys.setswitchinterval(cfg.gil_switch_interval_s)
+        if cfg.fast_receive:
+            from . import transport
+            if not transport.install():
+                rospy.logwarn("processing_node: fast_receive: this rospy's subscriber "
+                              "already reads from the socket itself; left as it is")
         node = ProcessingNode(cfg, calib, settings)
     except (ConfigError, ValueError) as e:
         rospy.logfatal(f"processing_node: {e}")

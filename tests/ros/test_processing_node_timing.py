@@ -1,0 +1,56 @@
+"""The processing node's timing log and its garbage-collector freeze, in a real node."""
+import time
+
+import numpy as np
+import rospy
+import yaml
+from diagnostic_msgs.msg import DiagnosticArray
+from sensor_msgs.msg import Image
+
+from politof_node.msg import PolarTaps
+from politof_node.ros.harness import Collector, Launch, diagnostic_values, wait_connections
+from politof_node.ros.processing_node import TIMING_HEADER
+from politof_node.ros.taps import capture_msgs
+from politof_node.sim import World
+
+NS = "timing"
+
+
+def test_timing_log_and_gc_freeze(master, tmp_path):
+    from pathlib import Path
+    cfg = yaml.safe_load((Path(__file__).resolve().parents[2] / "config"
+                          / "processing_node.yaml").read_text())
+    log = tmp_path / "timing.csv"
+    cfg.update(timing_log=str(log), freeze_gc_after_frames=3)
+    cfg_path = tmp_path / "processing_node.yaml"
+    cfg_path.write_text(yaml.safe_dump(cfg))
+    cap = World.from_params(scene=0, fog="thick", width=64, height=48, seed=2).capture()
+    depth = Collector(f"/{NS}/depth/image", Image, keep=50)
+    diag = Collector("/diagnostics", DiagnosticArray, keep=200,
+                     predicate=lambda m: any(f"{NS}/processing" in s.name for s in m.status))
+    with Launch(master, "politof.launch", ns=NS, driver="false", cloud="false",
+                processing_node_config=str(cfg_path)) as launch:
+        pub = rospy.Publisher(f"/{NS}/taps", PolarTaps, queue_size=50)
+        assert wait_connections(pub, 1, 60), launch.output()[-2000:]
+        t0 = rospy.Time.now()
+        n = 0
+        for k in range(4):                        # 4 pairs: 8 frames, 4 of them cross
+            for m in capture_msgs(cap, t0 + rospy.Duration(0.5 * k), seq_id=2 * k):
+                m.header.stamp = rospy.Time.now()
+                pub.publish(m)
+                n += 1
+                time.sleep(0.2)
+        assert depth.wait(4, 30), launch.output()[-3000:]
+
+        def frozen(m):
+            v = diagnostic_values(m, f"{NS}/processing: processing")
+            return v is not None and int(v["gc frozen objects"]) > 0
+        assert diag.wait_for(frozen, timeout=10) is not None, launch.output()[-2000:]
+    lines = log.read_text().splitlines()
+    assert lines[0] == TIMING_HEADER
+    rows = np.array([[float(x) for x in ln.split(",")] for ln in lines[1:]])
+    assert len(rows) == len(depth.msgs) >= 4
+    # each frame's timeline runs forward: stamp <= callback <= ... <= published
+    assert np.all(np.diff(rows[:, 1:], axis=1) >= 0), rows
+    stamps = {m.header.stamp.to_sec() for m in depth.msgs}
+    assert {round(s, 6) for s in rows[:, 1]} == {round(s, 6) for s in stamps}
