@@ -17,6 +17,10 @@ Two sources of taps:
   from the capture stamp (device time of the first phase mapped to the host) and so also
   contains the sensor read-out and the driver.
 
+Stages: the processing node writes each frame's timeline (``timing_log``), and the figures
+end with where the latency went, stage by stage (taps in, waiting, compute, publishing, the
+outputs' transport to this process).
+
 CPU: the processing node's user + system time over the measured frames (``/proc/PID/stat``)
 per frame and as a share of one core, next to the publisher's and this process's, so that a
 reader can see where the machine's cores went.
@@ -77,7 +81,10 @@ class Arrivals:
     12 bytes of every stamped message). Deserializing the 5 MB clouds would add the
     consumer's own Python copying (about as much again) to what is measured, and take
     CPU from the node on this small machine; a C++ consumer (rviz, a planner) does not pay
-    it. ``sizes`` keeps each message's length as a check that it was complete.
+    it. With ``--consumer-receive fast`` (the default) the bytes are read with one socket
+    read per message (politof_node.ros.transport), as a C++ consumer reads them, rather
+    than in rospy's pieces. ``sizes`` keeps each message's length as a check that it was
+    complete.
     """
 
     def __init__(self, topic, msg_type=None):

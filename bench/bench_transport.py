@@ -7,8 +7,10 @@ subscriber's CPU per message, for several ``buff_size`` values of the subscriber
     python bench/bench_transport.py                      # 64 KiB, 2, 4, 8, 64 MiB
     python bench/bench_transport.py --buff 4194304 --messages 600
 
-This is what ``politof_node.ros.conversions.RECV_BUFF_SIZE`` was chosen on, and the part of
-the processing node's latency to points that no change to the node can remove.
+First the same bytes through a plain loopback socket (the kernel's floor, no ROS), then
+rospy with its own receive path and with ``politof_node.ros.transport``'s single read. This
+is what ``politof_node.ros.conversions.RECV_BUFF_SIZE`` was chosen on, and the part of the
+processing node's latency to points that no change to the node can remove.
 """
 from __future__ import annotations
 
@@ -50,6 +52,42 @@ def publish(n: int, rate: float) -> int:
     return 0
 
 
+def raw_loopback(n_bytes: int, n: int, rate: float) -> None:
+    """The kernel's own floor: the same bytes through a plain loopback TCP socket between two
+    processes (sendall, one recv_into(MSG_WAITALL)), no ROS, no Python copies."""
+    import os
+    import socket
+    srv = socket.socket()
+    srv.bind(("127.0.0.1", 0))
+    srv.listen(1)
+    pid = os.fork()
+    if pid == 0:                                     # the sender
+        c = socket.create_connection(srv.getsockname())
+        c.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        data = bytes(n_bytes)
+        for _ in range(n):
+            c.sendall(struct.pack("<d", time.time()))
+            c.sendall(data)
+            time.sleep(1.0 / rate)
+        os._exit(0)
+    s, _ = srv.accept()
+    buf = bytearray(n_bytes)
+    mv = memoryview(buf)
+    lat = []
+    c0 = time.process_time()
+    for _ in range(n):
+        (t0,) = struct.unpack("<d", s.recv(8, socket.MSG_WAITALL))
+        got = 0
+        while got < n_bytes:
+            got += s.recv_into(mv[got:], n_bytes - got, socket.MSG_WAITALL)
+        lat.append(time.time() - t0)
+    cpu = 1000 * (time.process_time() - c0) / n
+    os.waitpid(pid, 0)
+    l = np.array(lat[20:]) * 1000
+    print(f"raw loopback TCP, {n_bytes / 1e6:.1f} MB: latency p50 {np.percentile(l, 50):.1f} ms, "
+          f"p99 {np.percentile(l, 99):.1f} ms; receiver CPU {cpu:.1f} ms per message", flush=True)
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--buff", type=int, action="append", help="subscriber buff_size [bytes]")
@@ -62,6 +100,7 @@ def main(argv=None) -> int:
     a = p.parse_args(argv)
     if a.role == "publish":
         return publish(a.messages, a.rate)
+    raw_loopback(640 * 480 * 16, a.messages, a.rate)
     sizes = a.buff or [1 << 16, 1 << 21, 1 << 22, 1 << 23, 1 << 26]
     with RosMaster() as master:
         init_test_node(master, "transport")

@@ -71,10 +71,10 @@ def run_bench(width: int = 640, height: int = 480, repeat: int = 50, adam_pixels
     # the node's input: raw uint16 taps as the sensor and the PolarTaps messages carry them
     raw_x = np.clip(np.rint(taps_x), 0, 65535).astype(np.uint16)
     raw_a = np.clip(np.rint(amb_x), 0, 65535).astype(np.uint16)
-    for fused, label in ((True, "one fused pass"), (False, "cv2/numpy passes")):
+    for fused, label in ((True, "fused kernel"), (False, "cv2/numpy")):
         med_r, p90_r, cpu_r = _timeit(lambda: des.descatter(
             frame_from_taps(raw_x, raw_a, cal, fused=fused), confidence=False), repeat)
-        print(f"    ... from raw uint16 taps, {label + ' (taps -> phasors)':32s}"
+        print(f"    ... from raw uint16 taps (the node's), {label + ':':14s}    "
               f"{med_r:7.2f} / {p90_r:7.2f} ms, CPU {cpu_r:6.2f} ms")
 
     def pair_to_state():
