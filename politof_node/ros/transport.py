@@ -13,9 +13,14 @@ hook: "protocol can optionally read more data from the socket") with one that, o
 4-byte length of a large message is in, reads the rest of it straight into one buffer with
 a single ``recv_into(..., MSG_WAITALL)``: the kernel fills it while the interpreter lock is
 free for the other threads, and rospy's loop sees an empty buffer again. Messages smaller
-than ``min_bytes``, or several already buffered, go through rospy's own code. The messages
-delivered are the same objects with the same bytes, so callbacks, ``queue_size`` and
-``rosbag`` see no difference.
+than :data:`MIN_BYTES`, or already complete in rospy's buffer, go through rospy's own code.
+The callbacks get messages of the same types with the same bytes (``uint8[]`` fields as
+``bytes``; an ``AnyMsg`` keeps the received buffer, a ``bytearray``, as its serialized
+form), and ``queue_size`` works as before (``tests/ros/test_transport.py``).
+
+One difference shows outside the messages: rospy's per-connection byte count (the bus
+statistics ``rosnode info`` reports) only sees the bytes its own reads took, a few kB of each
+large message.
 
 It is process-wide (every subscriber of the process), applied by the nodes that receive
 frame-sized topics (processing_node, cloud_node; parameter ``fast_receive``), and can be
