@@ -506,6 +506,10 @@ def test_error_while_idle_surfaces_at_the_next_operation(stages):
 def test_frozen_device_times_out(stages):
     st = stages(homed=1, reply_timeout_s=0.3)
     st.emulator.freeze()
+    # a periodic update written just before the freeze may still be on its way; once the
+    # driver has read every message the emulator sent, nothing more can arrive
+    sent = sum(st.emulator.tx_counts.values())
+    assert wait_until(lambda: st._seq >= sent, 2.0), (st._seq, sent)
     t0 = time.monotonic()
     with pytest.raises(DeviceTimeout):
         st.status()
