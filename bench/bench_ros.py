@@ -328,9 +328,10 @@ def run_publisher(args, master):
 
 
 #: the latency to points cut at the node's timing_log columns, then the consumer's arrivals
-STAGES = (("taps in", "stamp", "callback"), ("waiting for the worker", "callback", "worker"),
-          ("decode + compute", "worker", "computed"), ("depth published", "computed",
-                                                       "depth_published"),
+STAGES = (("taps in", "stamp", "callback"),
+          ("waiting for the worker", "callback", "worker"),
+          ("decode + compute", "worker", "computed"),
+          ("depth published", "computed", "depth_published"),
           ("cloud built + published", "depth_published", "published"),
           ("depth: published -> received", "depth_published", "depth_rx"),
           ("points: published -> received", "published", "points_rx"))
@@ -351,7 +352,7 @@ def stage_figures(path, td, sd, tp, sp, t_warm) -> dict:
     d_rx = dict(zip(key(sd), td))
     p_rx = dict(zip(key(sp), tp))
     k = key(cols["stamp"])
-    have = np.array([(a in d_rx and b in p_rx) for a, b in zip(k, k)], bool)
+    have = np.array([a in d_rx and a in p_rx for a in k], bool)
     cols = {n: v[have] for n, v in cols.items()}
     cols["depth_rx"] = np.array([d_rx[a] for a in k[have]])
     cols["points_rx"] = np.array([p_rx[a] for a in k[have]])

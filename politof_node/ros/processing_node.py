@@ -182,7 +182,10 @@ class ProcessingNode:
         self.gc = GcPauses()
         self._timing = None
         if cfg.timing_log:
-            self._timing = open(cfg.timing_log, "a", buffering=1 << 16)
+            try:
+                self._timing = open(cfg.timing_log, "a", buffering=1 << 16)
+            except OSError as e:
+                raise ConfigError(f"timing_log: cannot open {cfg.timing_log!r}: {e}") from e
             if self._timing.tell() == 0:
                 self._timing.write(TIMING_HEADER + "\n")
         self._frames = 0
