@@ -37,11 +37,11 @@ MIN_BYTES = 1 << 16
 
 _lock = threading.Lock()
 _original = None
+# rospy's and genpy's names the reader needs, bound once by install()
+_AnyMsg = _TransportTerminated = _DeserializationError = None
 
 
 def _fast_read_messages(self, b, msg_queue, sock):
-    import genpy
-    from rospy.impl.tcpros_base import TransportTerminated
     btell = b.tell()
     if sock is None or btell < 4:
         return _original(self, b, msg_queue, sock)
@@ -63,28 +63,23 @@ def _fast_read_messages(self, b, msg_queue, sock):
         while have < size:
             n = sock.recv_into(mv[have:], size - have, socket.MSG_WAITALL)
             if n == 0:
-                raise TransportTerminated("unable to receive data from sender, "
-                                          "check sender's logs for details")
+                raise _TransportTerminated("unable to receive data from sender, "
+                                           "check sender's logs for details")
             have += n
     except OSError as e:
-        raise TransportTerminated(f"receiving a {size}-byte message: {e}") from e
+        raise _TransportTerminated(f"receiving a {size}-byte message: {e}") from e
     finally:
         mv.release()
     cls = self.recv_data_class
     # a typed message is deserialized from bytes, as rospy does (its uint8[] fields become
     # bytes); an AnyMsg keeps the buffer itself as its serialized form: no copy
-    data = buf if cls is _any_msg() else bytes(buf)
+    data = buf if cls is _AnyMsg else bytes(buf)
     try:
         msg_queue.append(cls().deserialize(data))
     except Exception as e:
-        raise genpy.DeserializationError(f"cannot deserialize: {e}") from e
+        raise _DeserializationError(f"cannot deserialize: {e}") from e
     if self.queue_size is not None:
         del msg_queue[:-self.queue_size]
-
-
-def _any_msg():
-    import rospy
-    return rospy.AnyMsg
 
 
 def install() -> bool:
@@ -92,14 +87,18 @@ def install() -> bool:
 
     Returns False (and changes nothing) when rospy's subscriber protocol is not the one this
     was written against, i.e. it already reads from the socket itself."""
-    global _original
-    from rospy.impl.tcpros_base import TCPROSTransportProtocol
+    global _original, _AnyMsg, _TransportTerminated, _DeserializationError
+    import genpy
+    import rospy
+    from rospy.impl.tcpros_base import TCPROSTransportProtocol, TransportTerminated
     from rospy.impl.tcpros_pubsub import TCPROSSub
     with _lock:
         if _original is not None:
             return True
         if TCPROSSub.read_messages is not TCPROSTransportProtocol.read_messages:
             return False
+        _AnyMsg, _TransportTerminated = rospy.AnyMsg, TransportTerminated
+        _DeserializationError = genpy.DeserializationError
         _original = TCPROSSub.read_messages
         TCPROSSub.read_messages = _fast_read_messages
         return True
