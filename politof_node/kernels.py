@@ -229,3 +229,72 @@ def root_weights(A, ok, disc, c, R, s, saturated, c0, c1, w):
             good = ok[i, j] and not saturated[i, j]
             ok[i, j] = good
             w[i, j] = (disc[i, j] / nv) * (one if good else zero)
+
+
+# --------------------------------------------------------------------------------------------
+# The emulated sensor's rendering and the RAW12 byte work of the emulator and the driver
+# (``sim/world.py``, ``sim/sensor.py``, ``devices/usb_protocol.py`` hold the numpy reference)
+# --------------------------------------------------------------------------------------------
+@njit(**_JIT)
+def phase_means(s, zr, zi, cos_k, sin_k, t, out):
+    """Mean electrons of P phase frames ``out`` (P, H, W): ``(zr cos_k + zi sin_k + s) t``,
+    the float32 steps of ``World.render_phase_frames`` in its order."""
+    P, H, W = out.shape
+    for k in range(P):
+        c, sn = cos_k[k], sin_k[k]
+        for i in range(H):
+            for j in range(W):
+                m = zr[i, j] * c
+                m = m + zi[i, j] * sn
+                m = m + s[i, j]
+                out[k, i, j] = m * t
+
+
+@njit(**_JIT)
+def digitize(mean, normals, noise, read2, gain, sat_dn, out):
+    """``SensorModel.digitize`` of flat float32 ``mean`` into ``out``: with ``noise``, ``e +
+    sqrt(max(e, 0) + read2) n`` (``n`` from ``normals``), times ``gain``, rounded; then clipped
+    to 0..``sat_dn``. The same float32 operations in the same order as the numpy passes."""
+    zero = np.float32(0.0)
+    for i in range(mean.size):
+        e = mean[i]
+        if noise:
+            sd = e if e > zero else zero
+            sd = np.sqrt(sd + read2) * normals[i]
+            e = e + sd
+        e = e * gain
+        if noise:
+            e = np.rint(e)
+        if e < zero:
+            e = zero
+        if e > sat_dn:
+            e = sat_dn
+        out[i] = e
+
+
+@njit(**_JIT)
+def encode_raw12(values, lo, hi, out):
+    """RAW12 bytes ``out`` (3 per pair) of flat float32 pixel values [DN], each rounded,
+    clipped to ``lo``..``hi`` and kept to its low 12 bits (two's complement for negative codes):
+    ``usb_protocol.pack_raw12(encode_values(values, mode))`` in one pass."""
+    for p in range(values.size // 2):
+        a = np.rint(values[2 * p])
+        b = np.rint(values[2 * p + 1])
+        a = min(max(a, lo), hi)
+        b = min(max(b, lo), hi)
+        ca = np.int32(a) & 0xFFF
+        cb = np.int32(b) & 0xFFF
+        out[3 * p] = ca >> 4
+        out[3 * p + 1] = cb >> 4
+        out[3 * p + 2] = (ca & 0x0F) | ((cb & 0x0F) << 4)
+
+
+@njit(**_JIT)
+def decode_raw12(data, out):
+    """uint16 codes ``out`` from RAW12 bytes ``data`` (``usb_protocol.unpack_raw12``)."""
+    for p in range(data.size // 3):
+        b0 = np.uint16(data[3 * p])
+        b1 = np.uint16(data[3 * p + 1])
+        b2 = np.uint16(data[3 * p + 2])
+        out[2 * p] = (b0 << 4) | (b2 & 0x0F)
+        out[2 * p + 1] = (b1 << 4) | (b2 >> 4)

@@ -166,3 +166,75 @@ def test_taps_kernel_runs_for_raw_taps_only(monkeypatch):
     assert calls == [1]
     frame_from_taps(taps.astype(np.float32), amb, cal)    # float taps: the cv2 passes
     assert calls == [1]
+
+
+# -- the emulated sensor and the RAW12 byte work ---------------------------------------------
+def reference(monkeypatch, fn, *args, **kwargs):
+    """``fn`` on the numpy reference path (the kernels switched off for this one call)."""
+    with monkeypatch.context() as m:
+        m.setattr(kernels, "ENABLED", False)
+        return fn(*args, **kwargs)
+
+
+@pytest.mark.parametrize("noise", [True, False])
+def test_digitize_kernel_gives_the_bits_of_the_numpy_passes(monkeypatch, noise):
+    from politof_node.sim.sensor import SensorModel
+    sm = SensorModel(noise=noise)
+    rng = np.random.default_rng(3)
+    mean = rng.uniform(-1e4, 2.2e5, (3, 40, 50)).astype(np.float32)   # below 0 to past full well
+    mean[0, :5] = 0.0
+    fused = sm.digitize(mean, np.random.default_rng(7))
+    ref = reference(monkeypatch, sm.digitize, mean, np.random.default_rng(7))
+    assert fused.dtype == ref.dtype == np.float32 and fused.shape == ref.shape
+    assert np.array_equal(fused, ref)
+    assert (fused == sm.saturation_dn).any() and (fused == 0).any()   # both clips were hit
+    with pytest.raises(ValueError, match="rng"):
+        SensorModel().digitize(mean, None)
+
+
+@pytest.mark.parametrize("illumination", [True, False])
+def test_rendered_phase_frames_same_bits(monkeypatch, illumination):
+    w = World.from_params(scene=1, fog="thick", width=80, height=60, seed=2)
+    shifts = np.array([0.0, np.pi / 2, np.pi, 3 * np.pi / 2, 0.3])
+    kw = dict(tint_s=400e-6, illumination=illumination)
+    fused = w.render_phase_frames(20.0, 80e6, shifts, rng=np.random.default_rng(5), **kw)
+    ref = reference(monkeypatch, w.render_phase_frames, 20.0, 80e6, shifts,
+                    rng=np.random.default_rng(5), **kw)
+    assert fused.shape == (5, 60, 80) and np.array_equal(fused, ref)
+
+
+@pytest.mark.parametrize("mode", [0, 1, 2, 3, 4])
+def test_raw12_kernels_give_the_bytes_of_the_numpy_passes(monkeypatch, mode):
+    from politof_node.devices import usb_protocol as proto
+    rng = np.random.default_rng(mode)
+    v = rng.uniform(-3000.0, 5000.0, (30, 64)).astype(np.float32)
+    v[0, :8] = [-2048.5, -0.5, 0.5, 1.5, 2046.5, 2047.5, 4094.5, 4095.5]   # ties and edges
+    fused = proto.encode_raw12(v, mode)
+    ref = reference(monkeypatch, proto.encode_raw12, v, mode)
+    assert fused == ref == proto.pack_raw12(proto.encode_values(v, mode))
+    back = proto.decode_values(fused, 64, 30, mode)
+    assert np.array_equal(back, reference(monkeypatch, proto.decode_values, fused, 64, 30, mode))
+    assert back.dtype == (np.int16 if mode == 0 else np.uint16)
+    raw = rng.integers(0, 256, 3 * 1000, dtype=np.uint8).tobytes()     # any bytes at all
+    assert np.array_equal(proto.unpack_raw12(raw),
+                          reference(monkeypatch, proto.unpack_raw12, raw))
+    with pytest.raises(ValueError, match="pairs"):
+        proto.encode_raw12(np.zeros(3, np.float32), mode)
+
+
+def test_emulated_capture_same_bits(monkeypatch):
+    """The whole emulated path, sensor to driver, with the kernels and without."""
+    from politof_node.devices.sensor import SensorConfig, open_sensor
+
+    def capture():
+        url = ("sim://sensor?world=kernels&scene=2&fog=thick&width=160&height=120&seed=4"
+               "&virtual_time=1")
+        with open_sensor(url, SensorConfig(binning=4)) as s:
+            return s.capture()
+
+    fused = capture()
+    ref = reference(monkeypatch, capture)
+    assert fused.phases.shape == (4, 120, 160) and fused.phases.dtype == ref.phases.dtype
+    assert np.array_equal(fused.phases, ref.phases)
+    assert np.array_equal(fused.ambient_phases, ref.ambient_phases)
+    assert fused.phases.std() > 0

@@ -595,17 +595,18 @@ class BridgeModel:
                 values = np.empty((a.shape[0], 2 * a.shape[1]), dtype=np.float32)
                 values[:, 0::2] = a
                 values[:, 1::2] = b
-            self._finish(it, proto.encode_values(values, mode))
+            self._finish(it, values)
 
-    def _finish(self, it: _Pending, codes: Optional[np.ndarray]) -> None:
+    def _finish(self, it: _Pending, values: Optional[np.ndarray]) -> None:
+        """The frame's bytes from its pixel values [DN] (None: the test pattern)."""
         h = it.header
         if it.test_pattern:
             payload = proto.pn9_bytes(proto.expected_payload_size(h.width, h.height))
         else:
-            if codes.shape != (h.height, h.width):
-                raise RuntimeError(f"emulator: rendered {codes.shape}, header {h.height}x"
+            if values.shape != (h.height, h.width):
+                raise RuntimeError(f"emulator: rendered {values.shape}, header {h.height}x"
                                    f"{h.width}")
-            payload = proto.pack_raw12(codes)
+            payload = proto.encode_raw12(values, h.output_mode)
         data = bytearray(proto.build_frame(h, payload))
         if it.corrupt == "payload":
             data[proto.HEADER_SIZE + len(payload) // 2] ^= 0x5A   # after the CRC: a bad frame

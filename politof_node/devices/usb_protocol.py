@@ -31,6 +31,7 @@ from typing import Iterator, List, Optional, Sequence, Tuple
 
 import numpy as np
 
+from .. import kernels
 from .errors import ProtocolError
 
 # --------------------------------------------------------------------------------------------
@@ -411,6 +412,10 @@ def unpack_raw12(data, count: Optional[int] = None) -> np.ndarray:
     if count is not None and count * 3 != b.size * 2:
         raise ProtocolError(f"RAW12: {b.size} bytes hold {b.size // 3 * 2} values, "
                             f"expected {count}")
+    if kernels.ENABLED:
+        out = np.empty(b.size // 3 * 2, dtype=np.uint16)
+        kernels.decode_raw12(b, out)
+        return out
     t = b.reshape(-1, 3).astype(np.uint16)
     out = np.empty((t.shape[0], 2), dtype=np.uint16)
     out[:, 0] = (t[:, 0] << 4) | (t[:, 2] & 0x0F)
@@ -428,6 +433,20 @@ def encode_values(values: np.ndarray, output_mode: int) -> np.ndarray:
         return (v.astype(np.int32) & 0x0FFF).astype(np.uint16)
     hi = 4095 if output_mode == 1 else 2047
     return np.clip(v, 0, hi).astype(np.uint16)
+
+
+def encode_raw12(values, output_mode: int) -> bytes:
+    """RAW12 bytes of pixel values [DN] in ``output_mode``: ``pack_raw12(encode_values(values,
+    output_mode))``, in one pass when the kernels are on (``kernels.encode_raw12``)."""
+    v = np.ascontiguousarray(values, dtype=np.float32).reshape(-1)
+    if not kernels.ENABLED:
+        return pack_raw12(encode_values(v, output_mode))
+    if v.size % 2:
+        raise ValueError(f"RAW12 packs pairs of values; got {v.size}")
+    lo, hi = (-2048, 2047) if output_mode == 0 else (0, 4095 if output_mode == 1 else 2047)
+    out = np.empty(v.size // 2 * 3, dtype=np.uint8)
+    kernels.encode_raw12(v, np.float32(lo), np.float32(hi), out)
+    return out.tobytes()
 
 
 def decode_values(payload, width: int, height: int, output_mode: int) -> np.ndarray:

@@ -35,6 +35,8 @@ from typing import Optional, Tuple
 
 import numpy as np
 
+from .. import kernels
+
 #: datasheet Figure 11, 30 deg C curve: modulation frequency [Hz] and AC demodulation contrast
 CONTRAST_FREQ_HZ = (20e6, 40e6, 60e6, 80e6, 100e6)
 CONTRAST = (0.867, 0.852, 0.822, 0.810, 0.784)
@@ -99,10 +101,20 @@ class SensorModel:
 
         ``rng`` is needed when ``noise`` is on. Works in place on a float32 copy.
         """
+        if self.noise and rng is None:
+            raise ValueError("digitize: an rng is needed with noise on")
+        if kernels.ENABLED:                   # one pass (kernels.digitize), the same bits
+            m = np.ascontiguousarray(mean_e, dtype=np.float32)
+            n = (rng.standard_normal(m.shape, dtype=np.float32) if self.noise
+                 else np.empty(0, np.float32))
+            out = np.empty(m.shape, dtype=np.float32)
+            kernels.digitize(m.reshape(-1), n.reshape(-1), self.noise,
+                             np.float32(self.read_noise_e ** 2),
+                             np.float32(self.conversion_gain_dn_per_e),
+                             np.float32(self.saturation_dn), out.reshape(-1))
+            return out
         e = np.array(mean_e, dtype=np.float32)
         if self.noise:
-            if rng is None:
-                raise ValueError("digitize: an rng is needed with noise on")
             sd = np.maximum(e, 0.0)
             sd += np.float32(self.read_noise_e ** 2)
             np.sqrt(sd, out=sd)

@@ -38,6 +38,7 @@ from typing import Dict, Optional, Sequence, Union
 
 import numpy as np
 
+from .. import kernels
 from ..capture import Capture
 from ..units import phase_rad_from_path_m
 from .fog import FOGS, Fog, backscatter, fog_length
@@ -457,7 +458,11 @@ class World:
         s, zr, zi = self._at_angle(angle_deg, fmod_hz)
         mean = np.empty((P, H, W), dtype=np.float32)
         t = np.float32(tint)
-        if illumination:
+        if illumination and kernels.ENABLED:         # the loop below in one pass, same bits
+            kernels.phase_means(s, zr, zi,
+                                np.array([math.cos(x) for x in shifts], np.float32),
+                                np.array([math.sin(x) for x in shifts], np.float32), t, mean)
+        elif illumination:
             for k in range(P):
                 # I_k = s + Re(z * exp(-1j*theta_k)) = s + zr*cos(theta_k) + zi*sin(theta_k)
                 np.multiply(zr, np.float32(math.cos(shifts[k])), out=mean[k])
