@@ -7,7 +7,11 @@ the driver's decoding), and the share of the pixel noise model
     python bench/bench_emulator.py [--captures 10] [--size 640x480]
 
 It explains the rate of ``bench/bench_ros.py --source driver``: the emulator renders every
-frame with photon and read noise in the driver's process.
+frame with photon and read noise in the driver's process. A capture is two frame sets (the
+four phases lit, then with the illumination off) at the sensor's frame rate, 30 Hz by
+default, so its wall time cannot drop below about 67 ms; CPU below that is what the
+emulator leaves to the rest of the system. ``POLITOF_NUMBA=0`` runs the numpy reference of
+the rendering and RAW12 kernels (``politof_node/kernels.py``) for comparison.
 """
 from __future__ import annotations
 
@@ -42,7 +46,8 @@ def main(argv=None) -> int:
         s.capture()
     prof.disable()
     st = pstats.Stats(prof)
-    noise = sum(v[3] for k, v in st.stats.items() if k[2] == "digitize")
+    noise = sum(v[3] for k, v in st.stats.items()          # SensorModel.digitize, inclusive
+                if k[2] == "digitize" and k[0].endswith("sensor.py"))
     total = sum(v[2] for v in st.stats.values())
     print(f"emulated capture at {w}x{h}: wall {wall:.1f} ms, CPU {cpu:.1f} ms per capture; "
           f"noise model (digitize) {1e3 * noise / a.captures:.1f} ms of "

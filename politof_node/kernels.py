@@ -1,4 +1,5 @@
-"""Fused per-pixel loops for the descatterer's hot path (numba, compiled on first use).
+"""Fused per-pixel loops for the descatterer's hot path (numba, compiled on first use), and at
+the end of the file the emulated sensor's rendering and the RAW12 byte work.
 
 A VGA frame through :meth:`politof_node.estimator.Descatterer.descatter` is about thirty
 numpy passes over 1.2 MB arrays; each of these kernels does a run of them in one pass,
@@ -7,7 +8,8 @@ the same bits (``tests/test_kernels.py`` runs both on the same frames and compar
 ``array_equal``). The kernels release the interpreter lock while they run (``nogil``), so the
 ROS node's receiving and sending threads are not held up by them.
 
-The numpy expressions in ``estimator.py`` stay the reference: they run when numba is not
+The numpy expressions in ``estimator.py`` (and in ``sim/`` and ``devices/usb_protocol.py``
+for the emulator's kernels) stay the reference: they run when numba is not
 installed or ``POLITOF_NUMBA=0`` is set (:data:`ENABLED`). ``fastmath`` stays off, so LLVM
 neither reorders nor contracts the arithmetic.
 """
