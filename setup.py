@@ -3,7 +3,8 @@ from setuptools import setup
 from catkin_pkg.python_setup import generate_distutils_setup
 
 setup(**generate_distutils_setup(
-    packages=['politof_node', 'politof_node.sim', 'politof_node.devices', 'politof_node.ros',
+    packages=['politof_node', 'politof_node.sim', 'politof_node.devices',
+              'politof_node.devices.emulators', 'politof_node.ros',
               'politof_node.baselines', 'politof_node.calibration'],
     package_dir={'': '.'},
 ))

@@ -82,7 +82,7 @@ class Arrivals:
     consumer's own Python copying (about as much again) to what is measured, and take
     CPU from the node on this small machine; a C++ consumer (rviz, a planner) does not pay
     it. With ``--consumer-receive fast`` (the default) the bytes are read with one socket
-    read per message (politof_node.ros.transport), as a C++ consumer reads them, rather
+    read per message (politof_node.ros.socket_patch), as a C++ consumer reads them, rather
     than in rospy's pieces. ``sizes`` keeps each message's length as a check that it was
     complete.
     """
@@ -517,7 +517,7 @@ def main(argv=None) -> int:
                         "--set gil_switch_interval_s=0.005")
     p.add_argument("--consumer-receive", choices=("fast", "rospy"), default="fast",
                    help="this process's receive path for depth and points: one socket read "
-                        "per message (politof_node.ros.transport, as a C++ consumer reads) "
+                        "per message (politof_node.ros.socket_patch, as a C++ consumer reads) "
                         "or rospy's piecewise reads")
     p.add_argument("--json", help="write the figures to this file")
     p.add_argument("--role", choices=("bench", "publish"), default="bench",
@@ -531,8 +531,8 @@ def main(argv=None) -> int:
     if args.repeat > 1:
         return repeat_runs(args, list(sys.argv[1:] if argv is None else argv))
     if args.consumer_receive == "fast":
-        from politof_node.ros import transport
-        transport.install()
+        from politof_node.ros import socket_patch
+        socket_patch.install()
     with RosMaster() as master:
         init_test_node(master, "bench")
         run = run_publisher if args.source == "publisher" else run_driver

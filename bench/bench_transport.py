@@ -8,7 +8,7 @@ subscriber's CPU per message, for several ``buff_size`` values of the subscriber
     python bench/bench_transport.py --buff 4194304 --messages 600
 
 First the same bytes through a plain loopback socket (the kernel's floor, no ROS), then
-rospy with its own receive path and with ``politof_node.ros.transport``'s single read. This
+rospy with its own receive path and with ``politof_node.ros.socket_patch``'s single read. This
 is what ``politof_node.ros.conversions.RECV_BUFF_SIZE`` was chosen on, and the part of the
 processing node's latency to points that no change to the node can remove.
 """
@@ -95,7 +95,7 @@ def main(argv=None) -> int:
     p.add_argument("--rate", type=float, default=30.0)
     p.add_argument("--receive", choices=("rospy", "fast", "both"), default="both",
                    help="the subscriber's receive path: rospy's own, or "
-                        "politof_node.ros.transport's single read (default: both, in turn)")
+                        "politof_node.ros.socket_patch's single read (default: both, in turn)")
     p.add_argument("--role", default="bench", help=argparse.SUPPRESS)
     a = p.parse_args(argv)
     if a.role == "publish":
@@ -105,13 +105,13 @@ def main(argv=None) -> int:
     with RosMaster() as master:
         init_test_node(master, "transport")
         import rospy
-        from politof_node.ros import transport
+        from politof_node.ros import socket_patch
         paths = ("rospy", "fast") if a.receive == "both" else (a.receive,)
         for path, bs in [(p_, b_) for p_ in paths for b_ in sizes]:
             if path == "fast":
-                transport.install()
+                socket_patch.install()
             else:
-                transport.uninstall()
+                socket_patch.uninstall()
             lat = []
 
             def cb(msg, lat=lat):

@@ -24,7 +24,7 @@ from politof_node.camera_info import load_camera_info
 from politof_node.capture import load_capture, save_capture
 from politof_node.config import (DEFAULT_CALIBRATION, Calibration, FogStart, Settings,
                                  load_calibration)
-from politof_node.devices.simworld import reset_worlds
+from politof_node.devices.emulators.simworld import reset_worlds
 from politof_node.evaluate import depth_metrics
 from politof_node.geometry import pixel_rays
 from politof_node.methods import make_context, run_method

@@ -17,8 +17,8 @@ def test_core_import_leaves_rospy_out():
     code = ("import sys, politof_node, politof_node.estimator, politof_node.methods, "
             "politof_node.sim, politof_node.cli, politof_node.evaluate, politof_node.bench, "
             "politof_node.devices.apt, politof_node.devices.stage, "
-            "politof_node.devices.stage_emulator, politof_node.devices.sensor, "
-            "politof_node.devices.usb_emulator, politof_node.devices.sequencer, "
+            "politof_node.devices.emulators.stage_emulator, politof_node.devices.mlx_driver, "
+            "politof_node.devices.emulators.usb_emulator, politof_node.devices.sequencer, "
             "politof_node.baselines; politof_node.methods.available_methods(); "
             "bad = [m for m in sys.modules if m == 'rospy' or m.startswith('rospy.')]; "
             "print(bad); sys.exit(1 if bad else 0)")

@@ -11,13 +11,13 @@ import usb.core
 import usb.util
 
 from politof_node.devices import mlx75027 as mlx
-from politof_node.devices import simworld
+from politof_node.devices.emulators import simworld
 from politof_node.devices import usb_protocol as proto
 from politof_node.devices.errors import (DeviceDisconnected, DeviceFault, DeviceNotFound,
                                          DeviceTimeout, LimitError, ProtocolError)
 from politof_node.devices.mlx75027 import SensorConfig
-from politof_node.devices.sensor import ClockMapper, assemble_capture, open_sensor
-from politof_node.devices.usb_emulator import EmulatedBackend, VirtualClock
+from politof_node.devices.mlx_driver import ClockMapper, assemble_capture, open_sensor
+from politof_node.devices.emulators.usb_emulator import EmulatedBackend, VirtualClock
 from politof_node.devices.usb_protocol import BridgeError, Request
 
 SMALL = "scene=0&fog=none&width=160&height=120&noise=0"
@@ -685,7 +685,7 @@ def test_emulated_clock_skew_is_mapped_out():
 
 
 def test_core_does_not_import_rospy():
-    code = ("import sys, politof_node.devices.sensor, politof_node.devices.usb_emulator;"
-            "assert 'rospy' not in sys.modules")
+    code = ("import sys, politof_node.devices.mlx_driver, "
+            "politof_node.devices.emulators.usb_emulator; assert 'rospy' not in sys.modules")
     subprocess.run([sys.executable, "-c", code], check=True, cwd=str(
         __import__("pathlib").Path(__file__).resolve().parent.parent))

@@ -83,7 +83,7 @@ def cmd_capture(a) -> int:
     from ..capture import save_capture
     from ..config import load_calibration
     from .mlx75027 import SensorConfig
-    from .sensor import open_sensor
+    from .mlx_driver import open_sensor
     from .sequencer import CaptureSequencer, SequencerConfig, to_capture_file
     from .stage import open_stage
     cal = load_calibration(a.config)

@@ -58,9 +58,9 @@ import serial.tools.list_ports
 from . import apt
 from .errors import (DeviceDisconnected, DeviceError, DeviceFault, DeviceNotFound,
                      DeviceTimeout, LimitError, ProtocolError)
-from .stage_emulator import (MAX_ACCELERATION_DEG_S2, MAX_VELOCITY_DEG_S, K10CR1Emulator,
-                             move_duration_s)
-from .transport import parse_url, query_bool, query_float, query_int
+from .emulators.stage_emulator import (MAX_ACCELERATION_DEG_S2, MAX_VELOCITY_DEG_S,
+                                       K10CR1Emulator, move_duration_s)
+from .urls import parse_url, query_bool, query_float, query_int
 
 _log = logging.getLogger(__name__)
 

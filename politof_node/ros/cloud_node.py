@@ -219,8 +219,8 @@ def main(argv=None) -> int:
         rospy.logfatal(f"cloud_node: {e}")
         return 2
     if cfg.fast_receive:
-        from . import transport
-        transport.install()
+        from . import socket_patch
+        socket_patch.install()
     CloudNode(cfg)
     rospy.spin()
     return 0

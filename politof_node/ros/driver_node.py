@@ -305,7 +305,7 @@ class Devices:
 
     def _recover_sensor(self, log) -> bool:
         from ..devices.errors import DeviceError
-        from ..devices.sensor import open_sensor
+        from ..devices.mlx_driver import open_sensor
         try:
             if self.sensor is None:
                 # the driver reconnects itself (not inside capture()), so that an unplug is

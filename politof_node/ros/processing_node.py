@@ -529,8 +529,8 @@ def main(argv=None) -> int:
             raise ConfigError("gil_switch_interval_s: must be > 0")
         sys.setswitchinterval(cfg.gil_switch_interval_s)
         if cfg.fast_receive:
-            from . import transport
-            if not transport.install():
+            from . import socket_patch
+            if not socket_patch.install():
                 rospy.logwarn("processing_node: fast_receive: this rospy's subscriber "
                               "already reads from the socket itself; left as it is")
         node = ProcessingNode(cfg, calib, settings)

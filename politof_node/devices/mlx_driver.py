@@ -957,8 +957,8 @@ def open_sensor(url: str, config: Optional[SensorConfig] = None, **options) -> M
 
 
 def _open_sim(u, config, **options) -> MLX75027Sensor:
-    from .simworld import get_world
-    from .usb_emulator import EmulatedBackend, VirtualClock
+    from .emulators.simworld import get_world
+    from .emulators.usb_emulator import EmulatedBackend, VirtualClock
 
     q = {k: v[-1] for k, v in parse_qs(u.query, keep_blank_values=True).items()}
     unknown = sorted(set(q) - set(_SIM_WORLD_KEYS) - set(_SIM_EMU_KEYS) - {"world"})

@@ -51,7 +51,7 @@ class SimWorld:
         """The simulator's World for this scene (built once, thread-safe)."""
         with self._lock:
             if self._world is None:
-                from ..sim import World
+                from ...sim import World
                 self._world = World.from_params(**self.params)
             return self._world
 

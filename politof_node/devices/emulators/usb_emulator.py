@@ -58,10 +58,10 @@ import numpy as np
 import usb.backend
 import usb.core
 
-from . import mlx75027 as mlx
-from . import usb_protocol as proto
-from .errors import LimitError
-from .usb_protocol import BridgeError, Flag, Request
+from .. import mlx75027 as mlx
+from .. import usb_protocol as proto
+from ..errors import LimitError
+from ..usb_protocol import BridgeError, Flag, Request
 
 # libusb error codes, as pyusb's libusb1 backend reports them
 LIBUSB_ERROR_NO_DEVICE = -4

@@ -1,4 +1,4 @@
-"""The single-read receive path (politof_node.ros.transport) against rospy's own: the same
+"""The single-read receive path (politof_node.ros.socket_patch) against rospy's own: the same
 messages, byte for byte, whatever the sizes and however the bytes arrive."""
 import io
 import socket
@@ -12,15 +12,15 @@ import rospy
 from sensor_msgs.msg import Image
 from std_msgs.msg import Header
 
-from politof_node.ros import transport
+from politof_node.ros import socket_patch
 from politof_node.ros.conversions import image_msg
 
 
 @pytest.fixture
 def fast():
-    transport.install()
+    socket_patch.install()
     yield
-    transport.uninstall()
+    socket_patch.uninstall()
 
 
 def _frame(msg) -> bytes:
@@ -95,11 +95,11 @@ def test_the_same_as_rospys_own_path():
     wire = b"".join(_frame(m) for m in msgs)
     chunks = [wire[i:i + 50_000] for i in range(0, len(wire), 50_000)]
     ref, _ = _receive(_proto(queue_size=5), chunks)
-    transport.install()
+    socket_patch.install()
     try:
         got, _ = _receive(_proto(queue_size=5), chunks)
     finally:
-        transport.uninstall()
+        socket_patch.uninstall()
     assert [_frame(m) for m in got] == [_frame(m) for m in ref] == [_frame(m) for m in msgs]
 
 
@@ -119,13 +119,13 @@ def test_a_sender_that_stops_mid_message_ends_the_connection(fast):
 def test_install_is_undone_and_refuses_a_changed_rospy(monkeypatch):
     from rospy.impl.tcpros_base import TCPROSTransportProtocol
     from rospy.impl.tcpros_pubsub import TCPROSSub
-    assert transport.install() and transport.installed()
-    assert TCPROSSub.read_messages is transport._fast_read_messages
-    transport.uninstall()
-    assert not transport.installed()
+    assert socket_patch.install() and socket_patch.installed()
+    assert TCPROSSub.read_messages is socket_patch._fast_read_messages
+    socket_patch.uninstall()
+    assert not socket_patch.installed()
     assert TCPROSSub.read_messages is TCPROSTransportProtocol.read_messages
     monkeypatch.setattr(TCPROSSub, "read_messages", lambda *a: None, raising=False)
-    assert transport.install() is False and not transport.installed()
+    assert socket_patch.install() is False and not socket_patch.installed()
 
 
 def test_through_a_real_roscore(master, fast):

@@ -58,7 +58,7 @@ from collections import Counter, deque
 from dataclasses import dataclass
 from typing import Deque, List, Optional, Tuple
 
-from . import apt
+from .. import apt
 
 _log = logging.getLogger(__name__)
 
