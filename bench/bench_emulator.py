@@ -31,7 +31,7 @@ def main(argv=None) -> int:
     p.add_argument("--size", default="640x480")
     a = p.parse_args(argv)
     w, h = (int(x) for x in a.size.split("x"))
-    from politof_node.devices.mlx_driver import open_sensor
+    from politof_node.devices.registry import open_sensor
     s = open_sensor(f"sim://sensor?world=bench&scene=0&fog=thick&width={w}&height={h}")
     for _ in range(2):
         s.capture()

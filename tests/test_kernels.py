@@ -224,7 +224,8 @@ def test_raw12_kernels_give_the_bytes_of_the_numpy_passes(monkeypatch, mode):
 
 def test_emulated_capture_same_bits(monkeypatch):
     """The whole emulated path, sensor to driver, with the kernels and without."""
-    from politof_node.devices.mlx_driver import SensorConfig, open_sensor
+    from politof_node.devices.mlx75027 import SensorConfig
+    from politof_node.devices.registry import open_sensor
 
     def capture():
         url = ("sim://sensor?world=kernels&scene=2&fog=thick&width=160&height=120&seed=4"

@@ -9,11 +9,10 @@ from politof_node.cli import main as politof
 from politof_node.config import load_calibration, load_settings
 from politof_node.devices.errors import DeviceError, LimitError
 from politof_node.devices.mlx75027 import SensorConfig
-from politof_node.devices.mlx_driver import open_sensor
+from politof_node.devices.emulators.simworld import reset_worlds
+from politof_node.devices.registry import open_sensor, open_stage
 from politof_node.devices.sequencer import (CaptureSequencer, SequencerConfig,
                                             angle_difference_deg, to_capture_file)
-from politof_node.devices.emulators.simworld import reset_worlds
-from politof_node.devices.stage import open_stage
 from politof_node.evaluate import depth_metrics
 from politof_node.methods import run_method
 from politof_node.sim import simulate

@@ -13,11 +13,13 @@ import pytest
 from politof_node.devices import apt
 from politof_node.devices.errors import (DeviceDisconnected, DeviceFault,
                                          DeviceNotFound, DeviceTimeout, LimitError)
+from politof_node.devices.apt import move_duration_s
 from politof_node.devices.emulators.simworld import get_world
+from politof_node.devices.emulators.stage_emulator import K10CR1Emulator, plan_move
+from politof_node.devices.registry import open_stage
 from politof_node.devices.stage import (K10CR1, StageConfig, StageFault, StageNotHomed,
-                                        StageStatus, find_port, normalize_deg, open_stage,
+                                        StageStatus, find_port, normalize_deg,
                                         plan_counter_target)
-from politof_node.devices.emulators.stage_emulator import K10CR1Emulator, move_duration_s, plan_move
 from politof_node.devices.urls import parse_url, query_bool, query_float, query_int
 
 TS = 50.0  # emulated seconds per real second: a 90 deg move takes 0.2 s

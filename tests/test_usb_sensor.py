@@ -11,13 +11,14 @@ import usb.core
 import usb.util
 
 from politof_node.devices import mlx75027 as mlx
-from politof_node.devices.emulators import simworld
 from politof_node.devices import usb_protocol as proto
+from politof_node.devices.emulators import simworld
+from politof_node.devices.emulators.usb_emulator import EmulatedBackend, VirtualClock
 from politof_node.devices.errors import (DeviceDisconnected, DeviceFault, DeviceNotFound,
                                          DeviceTimeout, LimitError, ProtocolError)
 from politof_node.devices.mlx75027 import SensorConfig
-from politof_node.devices.mlx_driver import ClockMapper, assemble_capture, open_sensor
-from politof_node.devices.emulators.usb_emulator import EmulatedBackend, VirtualClock
+from politof_node.devices.mlx_driver import ClockMapper, assemble_capture
+from politof_node.devices.registry import open_sensor
 from politof_node.devices.usb_protocol import BridgeError, Request
 
 SMALL = "scene=0&fog=none&width=160&height=120&noise=0"

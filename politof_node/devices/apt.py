@@ -19,10 +19,12 @@ This module offers
   which yields typed messages, passes unsolicited status and error messages through in
   stream order, rejects impossible headers and resynchronises after garbage.  Bad input
   only ever produces :class:`~politof_node.devices.errors.ProtocolError`;
-- the K10CR1 unit conversions (position, velocity, acceleration), each in one function.
+- the K10CR1 unit conversions (position, velocity, acceleration), each in one function, and
+  its motion limits and move duration.
 """
 from __future__ import annotations
 
+import math
 import struct
 from collections import deque
 from dataclasses import dataclass
@@ -149,6 +151,23 @@ def deg_s2_to_apt_acceleration(acceleration_deg_s2: float) -> int:
 def apt_acceleration_to_deg_s2(acceleration: int) -> float:
     """APT acceleration units to angular acceleration [deg/s^2]."""
     return float(acceleration) / ACC_PER_DEG_S2
+
+
+# ---------------------------------------------------------------------------------------------
+# K10CR1 motion limits and the trapezoid both the driver (timeouts) and the emulator (motion)
+# follow
+# ---------------------------------------------------------------------------------------------
+MAX_VELOCITY_DEG_S = 10.0       #: K10CR1 limit (HARDWARE.md; K10CR2: 20 deg/s)
+MAX_ACCELERATION_DEG_S2 = 20.0  #: acceleration limit used by QMI's K10CR1 driver
+
+
+def move_duration_s(distance_deg: float, velocity_deg_s: float, acceleration_deg_s2: float) -> float:
+    """Duration [s] of a trapezoidal move from rest to rest over ``distance_deg``."""
+    d = abs(distance_deg)
+    v, a = velocity_deg_s, acceleration_deg_s2
+    if d <= v * v / a:
+        return 2.0 * math.sqrt(d / a)
+    return d / v + v / a
 
 
 # ---------------------------------------------------------------------------------------------

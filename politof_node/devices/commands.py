@@ -59,7 +59,7 @@ def cmd_devices(a) -> int:
 
 
 def cmd_stage(a) -> int:
-    from .stage import open_stage
+    from .registry import open_stage
     with open_stage(a.stage) as st:
         info = st.info
         print(f"{info.model} serial {info.serial}, firmware {info.firmware}")
@@ -83,9 +83,8 @@ def cmd_capture(a) -> int:
     from ..capture import save_capture
     from ..config import load_calibration
     from .mlx75027 import SensorConfig
-    from .mlx_driver import open_sensor
+    from .registry import open_sensor, open_stage
     from .sequencer import CaptureSequencer, SequencerConfig, to_capture_file
-    from .stage import open_stage
     cal = load_calibration(a.config)
     freqs = a.fmod
     seq_cfg = SequencerConfig(mode="list", angles_deg=a.angles, settle_s=a.settle,

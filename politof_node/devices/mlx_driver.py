@@ -1,20 +1,21 @@
 """MLX75027 camera driver over the politof USB bridge (pyusb), opened by URL.
 
-    from politof_node.devices.sensor import open_sensor
+    from politof_node.devices.registry import open_sensor
     with open_sensor("sim://sensor?world=default&scene=0&fog=thick&width=160&height=120",
                      SensorConfig(binning=4)) as cam:
         raw = cam.capture()                 # four phases + an ambient frame
         taps, ambient = raw.taps(), raw.ambient()    # (4, H, W), (H, W) float32 [DN]
 
-URLs (the ``sim`` launch argument swaps the URL, not the code path):
+URLs (:mod:`politof_node.devices.registry`; the ``sim`` launch argument swaps the URL, not
+the code path):
 
 - ``sim://sensor?world=NAME&scene=0&fog=thick&width=640&height=480`` -- an
-  :class:`~.usb_emulator.EmulatedBackend` on the shared simulated world ``NAME``
-  (``simworld.get_world``); more query keys: ``seed``, ``noise``, ``polarizer_zero_deg``
-  (world), ``serial``, ``chip_id``, ``time_scale``, ``skew_ppm``, ``fifo``, ``jitter_s``,
-  ``virtual_time`` (emulator).
+  :class:`~.emulators.usb_emulator.EmulatedBackend` on the shared simulated world ``NAME``
+  (``devices.emulators.backends``); more query keys: ``seed``, ``noise``,
+  ``polarizer_zero_deg`` (world), ``serial``, ``chip_id``, ``time_scale``, ``skew_ppm``,
+  ``fifo``, ``jitter_s``, ``virtual_time`` (emulator).
 - ``usb://1209:0001/SERIAL`` -- real hardware through libusb, found by VID:PID and serial
-  number (``usb://1209:0001`` or ``usb://``: the only bridge plugged in).
+  number (``usb://1209:0001`` or ``usb://``: the only bridge plugged in; :func:`open_usb`).
 
 Taps. Tap ``I_k`` of the capture format (``politof_node.capture``) is the correlation
 sample at reference shift ``k*pi/2``. The driver reads output mode **raw A** by default:
@@ -47,7 +48,6 @@ import time
 from collections import deque
 from dataclasses import dataclass, field
 from typing import Any, Callable, Deque, Dict, Iterator, List, Optional, Sequence, Tuple
-from urllib.parse import parse_qs, urlparse
 
 import numpy as np
 import usb.core
@@ -55,8 +55,9 @@ import usb.util
 
 from . import mlx75027 as mlx
 from . import usb_protocol as proto
+from ..capture import Capture
 from .errors import (DeviceDisconnected, DeviceError, DeviceFault, DeviceNotFound,
-                     DeviceTimeout, LimitError, ProtocolError)
+                     DeviceTimeout, LimitError, ProtocolError, names_device_errors)
 from .mlx75027 import OutputMode, SensorConfig
 from .usb_protocol import Request
 
@@ -310,8 +311,6 @@ def assemble_capture(raws, angles_deg, K, light_offset_m, dist=None, depth_gt=No
     kept, ambient (A, H, W) / (F, A, H, W). ``meta['sensor']`` lists each capture's
     :meth:`RawCapture.meta`.
     """
-    from ..capture import Capture
-
     multi = len(raws) > 0 and not isinstance(raws[0], RawCapture)
     groups = raws if multi else [raws]
     taps, amb, fm, metas = [], [], [], []
@@ -341,22 +340,26 @@ def _is_disconnect(e: usb.core.USBError) -> bool:
         LIBUSB_ERROR_NO_DEVICE
 
 
-def _serial_of(dev) -> Optional[str]:
+def serial_of(dev) -> Optional[str]:
+    """The USB serial number of ``dev``, or None when it cannot be read (permissions)."""
     try:
         return dev.serial_number
     except (usb.core.USBError, ValueError, NotImplementedError):
         return None
 
 
+@names_device_errors
 class MLX75027Sensor:
     """The camera: an MLX75027 behind the politof USB bridge (see the module docstring).
 
-    Build with :func:`open_sensor`. ``finder()`` returns the matching pyusb devices (called
-    again to reconnect); ``config``: the :class:`SensorConfig` applied at open and after a
-    reconnect. ``retries``: frame sets a capture may lose (dropped phase, corrupt frame)
-    before it fails; ``auto_reconnect``: on an unplug during a capture, find the bridge
-    again by serial within ``reconnect_timeout_s``, run the start-up sequence, re-apply the
-    configuration and carry on. ``clock``/``sleep``: host time [s] and sleep.
+    Build with :func:`politof_node.devices.registry.open_sensor`. ``finder()`` returns the
+    matching pyusb devices (called again to reconnect); ``config``: the
+    :class:`SensorConfig` applied at open and after a reconnect. ``retries``: frame sets a
+    capture may lose (dropped phase, corrupt frame) before it fails; ``auto_reconnect``: on
+    an unplug during a capture, find the bridge again by serial within
+    ``reconnect_timeout_s``, run the start-up sequence, re-apply the configuration and
+    carry on. ``clock``/``sleep``: host time [s] and sleep. ``url``: what
+    the sensor was opened as, named on its errors (default ``description``).
     ``time_scale``: device time per programmed time (1 for hardware; an emulator may run
     faster), used to place a phase's timestamp within its frame.
 
@@ -364,14 +367,17 @@ class MLX75027Sensor:
     calls are not synchronised against each other.
     """
 
+    device_kind = "sensor"
+
     def __init__(self, finder: Callable[[], List[Any]], config: Optional[SensorConfig] = None,
                  *, serial: Optional[str] = None, description: str = "", retries: int = 3,
                  auto_reconnect: bool = True, reconnect_timeout_s: float = 10.0,
                  capture_timeout_s: Optional[float] = None,
                  clock: Optional[Callable[[], float]] = None,
                  sleep: Optional[Callable[[float], None]] = None, emulator=None,
-                 time_scale: float = 1.0):
+                 time_scale: float = 1.0, url: Optional[str] = None):
         self._finder = finder
+        self.url = url or description or None
         self.time_scale = float(time_scale)
         self._config = (config or SensorConfig()).validate()
         self.serial = serial
@@ -434,7 +440,7 @@ class MLX75027Sensor:
                                  f"(serial {self.serial or 'any'}) is connected")
         if len(devs) > 1 and not self.serial:
             raise DeviceNotFound(f"{len(devs)} bridges match {self.description}; give the "
-                                 f"serial number: {[_serial_of(d) for d in devs]}")
+                                 f"serial number: {[serial_of(d) for d in devs]}")
         self._attach(devs[0])
         self._startup()
         return self
@@ -460,7 +466,7 @@ class MLX75027Sensor:
                 raise DeviceDisconnected(f"bridge went away while opening: {e}") from None
             raise DeviceFault(f"cannot claim the bridge's interface: {e}") from None
         self._dev = dev
-        self.serial = _serial_of(dev) or self.serial
+        self.serial = serial_of(dev) or self.serial
         self._parser = proto.FrameParser()
         self.clock.reset()
         self._shadow = {}
@@ -931,85 +937,31 @@ class MLX75027Sensor:
 # --------------------------------------------------------------------------------------------
 # URLs
 # --------------------------------------------------------------------------------------------
-_SIM_WORLD_KEYS = {"scene": int, "fog": str, "width": int, "height": int, "seed": int,
-                   "noise": str, "polarizer_zero_deg": float}
-_SIM_EMU_KEYS = {"serial": str, "chip_id": int, "time_scale": float, "skew_ppm": float,
-                 "fifo": int, "jitter_s": float, "virtual_time": str, "emu_seed": int}
-
-
-def _truthy(s: str) -> bool:
-    return str(s).strip().lower() in ("1", "true", "yes", "on")
-
-
-def open_sensor(url: str, config: Optional[SensorConfig] = None, **options) -> MLX75027Sensor:
-    """Open the camera at ``url`` (module docstring) and configure it with ``config``.
-
-    ``options`` go to :class:`MLX75027Sensor` (``retries``, ``auto_reconnect``,
-    ``reconnect_timeout_s``, ``capture_timeout_s``, ``clock``, ``sleep``). Raises
-    DeviceNotFound if no device matches.
-    """
-    u = urlparse(url)
-    if u.scheme == "sim":
-        return _open_sim(u, config, **options)
-    if u.scheme == "usb":
-        return _open_usb(u, config, **options)
-    raise DeviceNotFound(f"{url}: unknown scheme {u.scheme!r}; use sim:// or usb://")
-
-
-def _open_sim(u, config, **options) -> MLX75027Sensor:
-    from .emulators.simworld import get_world
-    from .emulators.usb_emulator import EmulatedBackend, VirtualClock
-
-    q = {k: v[-1] for k, v in parse_qs(u.query, keep_blank_values=True).items()}
-    unknown = sorted(set(q) - set(_SIM_WORLD_KEYS) - set(_SIM_EMU_KEYS) - {"world"})
-    if unknown:
-        raise LimitError(f"url: unknown parameter(s) {', '.join(unknown)}; known: world, "
-                         f"{', '.join(sorted(_SIM_WORLD_KEYS))}, "
-                         f"{', '.join(sorted(_SIM_EMU_KEYS))}")
-    try:
-        wparams = {k: t(q[k]) for k, t in _SIM_WORLD_KEYS.items() if k in q}
-        eparams = {k: t(q[k]) for k, t in _SIM_EMU_KEYS.items() if k in q}
-    except ValueError as e:
-        raise LimitError(f"url: bad parameter value ({e})") from None
-    world = get_world(q.get("world", "default"), **wparams)
-    if _truthy(eparams.pop("virtual_time", "0")) and "clock" not in options:
-        vc = VirtualClock()
-        options["clock"], options["sleep"] = vc.now, vc.sleep
-    backend = EmulatedBackend(
-        world, serial=eparams.get("serial", "PTOF0001"),
-        chip_id=eparams.get("chip_id", mlx.DEVICE_TYPE_MLX75027),
-        time_scale=eparams.get("time_scale", 1.0), skew_ppm=eparams.get("skew_ppm", 0.0),
-        fifo_capacity=eparams.get("fifo", 16), delivery_jitter_s=eparams.get("jitter_s", 0.0),
-        seed=eparams.get("emu_seed", 0), clock=options.get("clock"),
-        sleep=options.get("sleep"))
-    serial = backend.serial
-
-    def finder():
-        return [d for d in usb.core.find(find_all=True, idVendor=proto.VENDOR_ID,
-                                         idProduct=proto.PRODUCT_ID, backend=backend)
-                if _serial_of(d) == serial]
-
-    s = MLX75027Sensor(finder, config, serial=serial, emulator=backend,
-                       time_scale=backend.board.time_scale,
-                       description=f"sim://{u.netloc}{u.path}?{u.query}", **options)
-    return s.open()
-
-
-def _open_usb(u, config, **options) -> MLX75027Sensor:
+def open_usb(url: str, location: str, query, config: Optional[SensorConfig] = None,
+             **options) -> MLX75027Sensor:
+    """``usb://VVVV:PPPP/SERIAL``: the bridge found by VID:PID (hex; default the project's)
+    and USB serial number (default: the only one plugged in), through libusb."""
+    if query:
+        raise LimitError(f"{url}: unknown parameter(s) {', '.join(sorted(query))}; usb:// "
+                         "takes none")
+    ids, _, serial = location.partition("/")
     vid, pid = proto.VENDOR_ID, proto.PRODUCT_ID
-    if u.netloc:
+    if ids:
         try:
-            v, p = u.netloc.split(":")
+            v, p = ids.split(":")
             vid, pid = int(v, 16), int(p, 16)
         except ValueError:
-            raise DeviceNotFound(f"usb://{u.netloc}: expected usb://VVVV:PPPP[/SERIAL]") \
-                from None
-    serial = u.path.strip("/") or None
+            raise DeviceNotFound(f"usb://{ids}: expected usb://VVVV:PPPP[/SERIAL]") from None
+    serial = serial.strip("/") or None
 
     def finder():
         devs = list(usb.core.find(find_all=True, idVendor=vid, idProduct=pid))
-        return [d for d in devs if serial is None or _serial_of(d) == serial]
+        return [d for d in devs if serial is None or serial_of(d) == serial]
 
     s = MLX75027Sensor(finder, config, serial=serial,
-                       description=f"usb://{vid:04x}:{pid:04x}", **options)
+                       description=f"usb://{vid:04x}:{pid:04x}", url=url, **options)
     return s.open()
+
+
+#: the sensor transports of this module, by URL scheme (:mod:`politof_node.devices.registry`)
+URL_SCHEMES = {"usb": open_usb}

@@ -6,16 +6,17 @@ counter), while the device counter itself never wraps (HARDWARE.md "Known traps"
 
 Usage::
 
-    from politof_node.devices.stage import K10CR1, StageStatus, open_stage
-    with open_stage("sim://stage?world=default&time_scale=20") as stage:
+    from politof_node.devices.registry import open_stage
+    with open_stage("sim://stage?world=default&time_scale=20") as stage:   # a K10CR1
         stage.home()
         angle = stage.move_to(90.0)        # measured final angle [deg]
         st = stage.status()                # StageStatus
         stage.stop()
 
-URLs (see :func:`open_stage`): ``sim://stage?...`` starts a :class:`K10CR1Emulator` on a
-pseudo-terminal and opens it with this same driver; ``serial:///dev/ttyUSB0`` opens a path;
-``serial://55000123`` finds the FTDI port whose USB serial number is 55000123.
+URLs (:func:`politof_node.devices.registry.open_stage`): ``serial:///dev/ttyUSB0`` opens a
+path; ``serial://55000123`` finds the FTDI port whose USB serial number is 55000123
+(:func:`open_serial`); ``sim://stage?...`` starts a ``K10CR1Emulator`` on a pseudo-terminal
+and opens it with this same driver (``devices.emulators.backends``).
 
 What the driver does, and why (page numbers: APT protocol issue 16):
 
@@ -56,10 +57,9 @@ import serial
 import serial.tools.list_ports
 
 from . import apt
+from .apt import MAX_ACCELERATION_DEG_S2, MAX_VELOCITY_DEG_S, move_duration_s
 from .errors import (DeviceDisconnected, DeviceError, DeviceFault, DeviceNotFound,
-                     DeviceTimeout, LimitError, ProtocolError)
-from .emulators.stage_emulator import (MAX_ACCELERATION_DEG_S2, MAX_VELOCITY_DEG_S,
-                                       K10CR1Emulator, move_duration_s)
+                     DeviceTimeout, LimitError, ProtocolError, names_device_errors)
 from .urls import parse_url, query_bool, query_float, query_int
 
 _log = logging.getLogger(__name__)
@@ -301,22 +301,29 @@ _STALE_S = 0.25
 _ERROR_TYPES = (apt.HwResponse, apt.HwRichResponse)
 
 
+@names_device_errors
 class K10CR1:
     """One K10CR1 on a serial port.  A context manager; :meth:`close` is safe twice.
 
     ``port``: device path; or ``serial_number``: found with serial.tools.list_ports at each
     (re)open; ``port_resolver``: a callable giving the path at each (re)open (used for
-    emulators).  ``emulator``: the :class:`K10CR1Emulator` behind a sim:// stage
-    (``owns_emulator``: close it with the stage).  The port is opened at once unless
+    emulators).  ``emulator``: the emulator behind the port, if any (``owns_emulator``:
+    close it with the stage).  ``url``: what the stage was opened as, named on its errors
+    (default ``serial://`` + port or serial number).  The port is opened at once unless
     ``open_now`` is False."""
+
+    device_kind = "stage"
 
     def __init__(self, port: Optional[str] = None, *, serial_number=None,
                  config: Optional[StageConfig] = None,
                  port_resolver: Optional[Callable[[], str]] = None,
-                 emulator: Optional[K10CR1Emulator] = None, owns_emulator: bool = False,
-                 open_now: bool = True):
+                 emulator=None, owns_emulator: bool = False,
+                 url: Optional[str] = None, open_now: bool = True):
+        self.url = url or (None if port is None and serial_number is None
+                           else f"serial://{port if port is not None else serial_number}")
         if port is None and serial_number is None and port_resolver is None:
-            raise DeviceNotFound("K10CR1 needs a port path, a USB serial number or a resolver")
+            raise DeviceNotFound("K10CR1 needs a port path, a USB serial number or a resolver",
+                                 device=self.device_kind)
         self.cfg = config if config is not None else StageConfig()
         self.cfg.validate()
         self._port_arg = port
@@ -1006,19 +1013,11 @@ class K10CR1:
 # ---------------------------------------------------------------------------------------------
 # URLs
 # ---------------------------------------------------------------------------------------------
-_EMULATOR_KEYS = {
-    "serial": ("serial_number", int), "time_scale": ("time_scale", float),
-    "homed": ("homed", bool), "power_on_angle": ("power_on_angle_deg", float),
-    "home_switch": ("home_switch_deg", float),
-    "homed_message_probability": ("homed_message_probability", float),
-    "keepalive_limit": ("keepalive_limit", int), "status_period": ("status_period_s", float),
-    "garbage_probability": ("garbage_probability", float),
-    "replug_keeps_homing": ("replug_keeps_homing", bool), "moving_bits": ("moving_bits", str),
-    "lose_home_params": ("lose_home_params", bool), "seed": ("seed", int),
-}
+_KINDS = {"float": float, "int": int, "bool": bool, "str": str}
 
 
-def _convert(query, key, kind):
+def query_value(query, key: str, kind: type):
+    """``query[key]`` as ``kind`` (float, int, bool or str); ValueError names the key."""
     if kind is bool:
         return query_bool(query, key)
     if kind is int:
@@ -1028,13 +1027,14 @@ def _convert(query, key, kind):
     return query[key]
 
 
-def _config_from(query, config: Optional[StageConfig], overrides) -> StageConfig:
-    types = {f.name: f.type for f in dataclasses.fields(StageConfig)}
-    kinds = {"float": float, "int": int, "bool": bool, "str": str}
-    values = {}
-    for key in list(query):
-        if key in types:
-            values[key] = _convert(query, key, kinds.get(str(types[key]), str))
+def config_from_query(query, config: Optional[StageConfig], overrides, url: str) -> StageConfig:
+    """``config`` (default: :class:`StageConfig`) with the :class:`StageConfig` fields named
+    in ``query`` and then ``overrides`` replaced; ValueError for any other key."""
+    types = {f.name: _KINDS.get(str(f.type), str) for f in dataclasses.fields(StageConfig)}
+    unknown = [k for k in query if k not in types]
+    if unknown:
+        raise ValueError(f"{url}: unknown parameter(s) {', '.join(sorted(unknown))}")
+    values = {key: query_value(query, key, types[key]) for key in query}
     for key, v in overrides.items():
         if key not in types:
             raise ValueError(f"unknown stage setting {key!r}")
@@ -1043,73 +1043,22 @@ def _config_from(query, config: Optional[StageConfig], overrides) -> StageConfig
     return dataclasses.replace(base, **values)
 
 
-def open_stage(url: str, config: Optional[StageConfig] = None, **overrides) -> K10CR1:
-    """Open a K10CR1 by URL.
-
-    - ``sim://stage?world=default&time_scale=20``: start a :class:`K10CR1Emulator` on a
-      pty, register its angle with the simulated world ``world`` and open it with this
-      driver (``stage.emulator`` is the emulator; it closes with the stage).  Emulator
-      parameters: serial, time_scale, homed, power_on_angle, home_switch,
-      homed_message_probability, keepalive_limit, status_period, garbage_probability,
-      replug_keeps_homing, moving_bits, lose_home_params, seed.
-    - ``serial:///dev/ttyUSB0`` (a path) or ``serial://55000123`` (a USB serial number).
-
-    Any :class:`StageConfig` field may be given in the query or as a keyword;
-    ``home=1`` homes the stage after opening.  Raises DeviceNotFound for an unknown scheme
-    or device, ValueError for an unknown parameter."""
-    scheme, location, query = parse_url(url)
-    query = dict(query)
-    do_home = query_bool(query, "home", False)
-    query.pop("home", None)
-    cfg_keys = {f.name for f in dataclasses.fields(StageConfig)}
-    if scheme == "sim":
-        if location not in ("", "stage", "k10cr1"):
-            raise DeviceNotFound(f"sim:// knows 'stage', not {location!r}")
-        world = query.pop("world", "default")
-        emu_kwargs = {}
-        for key in list(query):
-            if key in _EMULATOR_KEYS:
-                name, kind = _EMULATOR_KEYS[key]
-                emu_kwargs[name] = _convert(query, key, kind)
-                query.pop(key)
-        _reject_unknown(query, cfg_keys, url)
-        cfg = _config_from(query, config, overrides)
-        if "time_scale" not in overrides and "time_scale" not in query:
-            cfg = dataclasses.replace(cfg, time_scale=emu_kwargs.get("time_scale", 1.0))
-        emu = K10CR1Emulator(world=world, **emu_kwargs).start()
-        try:
-            stage = K10CR1(port_resolver=lambda: emu.port, config=cfg, emulator=emu,
-                           owns_emulator=True)
-        except BaseException:
-            emu.close()
-            raise
-    elif scheme == "serial":
-        _reject_unknown(query, cfg_keys, url)
-        cfg = _config_from(query, config, overrides)
-        if not location:
-            raise DeviceNotFound(f"{url}: no port path or serial number")
-        if location.isdigit():
-            stage = K10CR1(serial_number=location, config=cfg)
-        else:
-            stage = K10CR1(port=location, config=cfg)
-    else:
-        raise DeviceNotFound(f"no stage transport for scheme {scheme!r} in {url!r} "
-                             f"(sim://, serial://)")
-    if do_home:
-        try:
-            stage.home()
-        except BaseException:
-            stage.close()
-            raise
-    return stage
+def open_serial(url: str, location: str, query, config: Optional[StageConfig] = None,
+                **overrides) -> K10CR1:
+    """``serial:///dev/ttyUSB0`` (a port path) or ``serial://55000123`` (the USB serial
+    number of the FTDI port, found with serial.tools.list_ports at each open)."""
+    cfg = config_from_query(query, config, overrides, url)
+    if not location:
+        raise DeviceNotFound(f"{url}: no port path or serial number")
+    if location.isdigit():
+        return K10CR1(serial_number=location, config=cfg, url=url)
+    return K10CR1(port=location, config=cfg, url=url)
 
 
-def _reject_unknown(query, cfg_keys, url):
-    unknown = [k for k in query if k not in cfg_keys]
-    if unknown:
-        raise ValueError(f"{url}: unknown parameter(s) {', '.join(sorted(unknown))}")
+#: the stage transports of this module, by URL scheme (:mod:`politof_node.devices.registry`)
+URL_SCHEMES = {"serial": open_serial}
 
 
 __all__ = ["K10CR1", "StageStatus", "StageConfig", "StageInfo", "ReconnectReport",
-           "StageFault", "StageNotHomed", "open_stage", "find_port", "normalize_deg",
-           "plan_counter_target", "COUNTER_OVERFLOW_DEG"]
+           "StageFault", "StageNotHomed", "open_serial", "config_from_query", "query_value",
+           "find_port", "normalize_deg", "plan_counter_target", "COUNTER_OVERFLOW_DEG"]

@@ -83,6 +83,7 @@ from typing import Callable, List, Optional
 import numpy as np
 
 from ..config import ConfigError
+from ..devices.registry import is_emulated
 from .diagnostics import ERROR, OK, WARN, Counts, RateMeter
 
 MODES = ("pair", "continuous", "list", "idle")
@@ -305,7 +306,7 @@ class Devices:
 
     def _recover_sensor(self, log) -> bool:
         from ..devices.errors import DeviceError
-        from ..devices.mlx_driver import open_sensor
+        from ..devices.registry import open_sensor
         try:
             if self.sensor is None:
                 # the driver reconnects itself (not inside capture()), so that an unplug is
@@ -326,7 +327,7 @@ class Devices:
 
     def _recover_stage(self, log) -> bool:
         from ..devices.errors import DeviceError
-        from ..devices.stage import open_stage
+        from ..devices.registry import open_stage
         try:
             if self.stage is None:
                 self.stage = open_stage(self.cfg.stage_url,
@@ -559,7 +560,7 @@ class DriverNode:
             rospy.Service("capture_once", srv.CaptureOnce, self._srv_capture),
             rospy.Service("write_register", srv.WriteRegister, self._srv_write_register),
         ]
-        if cfg.stage_url.startswith("sim:") or cfg.sensor_url.startswith("sim:"):
+        if is_emulated("stage", cfg.stage_url) or is_emulated("sensor", cfg.sensor_url):
             self.services.append(rospy.Service("~sim_fault", srv.SimFault, self._srv_sim_fault))
         self.updater = diagnostic_updater.Updater()
         self.updater.setHardwareID(f"politof {cfg.camera_name}")

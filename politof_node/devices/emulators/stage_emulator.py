@@ -59,11 +59,10 @@ from dataclasses import dataclass
 from typing import Deque, List, Optional, Tuple
 
 from .. import apt
+from ..apt import MAX_ACCELERATION_DEG_S2, MAX_VELOCITY_DEG_S
 
 _log = logging.getLogger(__name__)
 
-MAX_VELOCITY_DEG_S = 10.0       #: K10CR1 limit (HARDWARE.md; K10CR2: 20 deg/s)
-MAX_ACCELERATION_DEG_S2 = 20.0  #: acceleration limit used by QMI's K10CR1 driver
 DEFAULT_SERIAL = 55000123       #: serial numbers of K10CR1 units start with 55
 
 
@@ -164,15 +163,6 @@ def plan_move(t0: float, x0: float, v0: float, target: float, vmax: float, acc: 
         segs.append(_Segment(t, t3, x, s * vmax, -s * acc))
         t += t3
     return Profile(segs, t, target, int(s))
-
-
-def move_duration_s(distance_deg: float, velocity_deg_s: float, acceleration_deg_s2: float) -> float:
-    """Duration [s] of a trapezoidal move from rest to rest over ``distance_deg``."""
-    d = abs(distance_deg)
-    v, a = velocity_deg_s, acceleration_deg_s2
-    if d <= v * v / a:
-        return 2.0 * math.sqrt(d / a)
-    return d / v + v / a
 
 
 def _wrap_i32(n: int) -> int:
@@ -858,5 +848,4 @@ class K10CR1Emulator:
             self._next_status = max(self._next_status + self.status_period_s, now)
 
 
-__all__ = ["K10CR1Emulator", "Profile", "plan_move", "move_duration_s", "MAX_VELOCITY_DEG_S",
-           "MAX_ACCELERATION_DEG_S2", "DEFAULT_SERIAL"]
+__all__ = ["K10CR1Emulator", "Profile", "plan_move", "DEFAULT_SERIAL"]
