@@ -1,4 +1,4 @@
-"""Device URLs: one parser shared by every device layer.
+"""Device URLs: one parser shared by every device layer (:mod:`.registry` opens them).
 
 A URL chooses the transport, as ``serial_for_url`` does in pyserial, so callers need no
 ``if sim:``.  Examples::
@@ -16,8 +16,7 @@ from __future__ import annotations
 from typing import Dict, Mapping, NamedTuple, Optional
 from urllib.parse import parse_qsl, unquote, urlsplit
 
-_TRUE = {"1", "true", "yes", "on"}
-_FALSE = {"0", "false", "no", "off"}
+from ..parse import parse_bool
 
 
 class DeviceURL(NamedTuple):
@@ -67,15 +66,15 @@ def query_int(query: Mapping[str, str], key: str, default: Optional[int] = None)
 
 
 def query_bool(query: Mapping[str, str], key: str, default: Optional[bool] = None) -> Optional[bool]:
-    """``key`` as a bool (1/0, true/false, yes/no, on/off; a bare ``?key`` is true)."""
+    """``key`` as a bool (:func:`politof_node.parse.parse_bool`; a bare ``?key`` is true)."""
     if key not in query:
         return default
-    v = query[key].strip().lower()
-    if v in _TRUE or v == "":
+    if not query[key].strip():
         return True
-    if v in _FALSE:
-        return False
-    raise ValueError(f"URL parameter {key}={query[key]!r} is not a boolean")
+    try:
+        return parse_bool(query[key])
+    except ValueError:
+        raise ValueError(f"URL parameter {key}={query[key]!r} is not a boolean") from None
 
 
 __all__ = ["DeviceURL", "parse_url", "query_str", "query_float", "query_int", "query_bool"]

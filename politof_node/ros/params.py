@@ -7,11 +7,11 @@ file is an error, not a silently ignored default).
 """
 from __future__ import annotations
 
-import dataclasses
 import typing
 from typing import Any, Iterable, Optional, Type, TypeVar
 
 from ..config import ConfigError, from_dict
+from ..parse import parse_bool
 
 T = TypeVar("T")
 
@@ -36,14 +36,7 @@ def _coerce(value: Any, type_: Any, name: str) -> Any:
                 raise ValueError
             return int(value)
         if type_ is bool:
-            if isinstance(value, str):
-                v = value.strip().lower()
-                if v in ("1", "true", "yes", "on"):
-                    return True
-                if v in ("0", "false", "no", "off"):
-                    return False
-                raise ValueError
-            return bool(value)
+            return parse_bool(value)
         if type_ is str:
             return str(value)
         if type_ is list or origin is list:
@@ -95,7 +88,3 @@ def config_from_params(cls: Type[T], namespace: str = "~", ignore: Iterable[str]
         data = {}
     return config_from_mapping(cls, data, ignore)
 
-
-def as_params(obj) -> dict:
-    """A dataclass as a plain mapping (for ``rosparam`` YAML or logging)."""
-    return dataclasses.asdict(obj)

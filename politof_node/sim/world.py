@@ -40,6 +40,7 @@ import numpy as np
 
 from .. import kernels
 from ..capture import Capture
+from ..parse import parse_bool
 from ..units import phase_rad_from_path_m
 from .fog import FOGS, Fog, backscatter, fog_length
 from .geometry import Camera, Scene, cast, make_scene, occluded
@@ -137,17 +138,6 @@ class ExpectedPhasors:
         return s.astype(np.float32), z.astype(np.complex64)
 
 
-def _as_bool(x) -> bool:
-    if isinstance(x, str):
-        v = x.strip().lower()
-        if v in ("1", "true", "yes", "on"):
-            return True
-        if v in ("0", "false", "no", "off"):
-            return False
-        raise ValueError(f"not a boolean: {x!r}")
-    return bool(x)
-
-
 def _as_fog(fog) -> Fog:
     if fog is None:
         return Fog.named("none")
@@ -235,7 +225,7 @@ class World:
         if "g" in options:
             fog_kw["g"] = float(options["g"])
         if "truncate_at_surface" in options:
-            fog_kw["truncate_at_surface"] = _as_bool(options["truncate_at_surface"])
+            fog_kw["truncate_at_surface"] = parse_bool(options["truncate_at_surface"])
         if fog_kw:
             f = f.with_(**fog_kw)
 
@@ -250,7 +240,7 @@ class World:
         if "dist" in options and options["dist"] is not None:
             cam_kw["dist"] = floats(options["dist"])
         camera = Camera.default(int(width), int(height), **cam_kw)
-        sensor_kw = dict(noise=_as_bool(noise))
+        sensor_kw = dict(noise=parse_bool(noise))
         if "tint_s" in options:
             sensor_kw["tint_s"] = float(options["tint_s"])
         world_kw = {}
@@ -258,7 +248,7 @@ class World:
             if k in options:
                 world_kw[k] = float(options[k])
         if "shadows" in options:
-            world_kw["shadows"] = _as_bool(options["shadows"])
+            world_kw["shadows"] = parse_bool(options["shadows"])
         return cls(int(scene), f, camera, SensorModel(**sensor_kw), int(seed), **world_kw)
 
     def _build(self):
