@@ -1,5 +1,7 @@
 """``politof devices``, ``politof stage ...`` and ``politof capture``: the device layer from
 the command line, against real or emulated hardware (the URL decides; sim:// is the default).
+The driver stack (pyserial, pyusb, the emulators: :mod:`.registry`) is imported by the
+commands that open a device, not when ``politof`` starts.
 
     politof devices
     politof stage status|home|move 45 [--stage URL]
@@ -14,6 +16,12 @@ import sys
 from typing import List
 
 import numpy as np
+
+from ..camera_info import load_camera_info
+from ..capture import Capture, save_capture
+from ..config import load_calibration
+from .mlx75027 import SensorConfig
+from .sequencer import CaptureSequencer, SequencerConfig, to_capture_file
 
 DEFAULT_STAGE_URL = "sim://stage?world=cli&time_scale=20"
 DEFAULT_SENSOR_URL = "sim://sensor?world=cli&scene=0&fog=thick"
@@ -79,12 +87,7 @@ def cmd_stage(a) -> int:
 
 
 def cmd_capture(a) -> int:
-    from ..camera_info import load_camera_info
-    from ..capture import save_capture
-    from ..config import load_calibration
-    from .mlx75027 import SensorConfig
     from .registry import open_sensor, open_stage
-    from .sequencer import CaptureSequencer, SequencerConfig, to_capture_file
     cal = load_calibration(a.config)
     freqs = a.fmod
     seq_cfg = SequencerConfig(mode="list", angles_deg=a.angles, settle_s=a.settle,
@@ -116,7 +119,6 @@ def cmd_capture(a) -> int:
     if len(per_f) == 1:
         cap = per_f[0]
     else:
-        from ..capture import Capture
         c0 = per_f[0]
         cap = Capture(taps=np.stack([c.taps for c in per_f]),
                       ambient=np.stack([c.ambient for c in per_f]),

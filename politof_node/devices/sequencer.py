@@ -22,6 +22,7 @@ from typing import Callable, Iterator, List, Optional, Sequence
 
 import numpy as np
 
+from ..capture import Capture
 from .errors import DeviceError, LimitError
 
 _log = logging.getLogger(__name__)
@@ -133,7 +134,8 @@ class CaptureSequencer:
         err = angle_difference_deg(measured, polarizer_deg)
         if abs(err) > cfg.angle_tolerance_deg:
             raise DeviceError(f"polarizer at {measured:.3f} deg after a move to "
-                              f"{polarizer_deg:.3f} deg (tolerance {cfg.angle_tolerance_deg} deg)")
+                              f"{polarizer_deg:.3f} deg (tolerance {cfg.angle_tolerance_deg} deg)",
+                              device="stage")
         if cfg.settle_s:
             time.sleep(cfg.settle_s)
         self._angle, self._stage_deg = polarizer_deg, measured_stage
@@ -203,7 +205,6 @@ def to_capture_file(captures: Sequence[PolarCapture], K, light_offset_m, dist=No
     ``angles_deg`` are the *measured* polarizer angles; the commanded ones and each capture's
     settings go to ``meta``.
     """
-    from ..capture import Capture
     f = {round(c.raw.fmod_hz) for c in captures}
     if len(f) != 1:
         raise LimitError(f"to_capture_file: captures at several frequencies {sorted(f)}; "

@@ -3,16 +3,18 @@
 They take times as plain floats (wall-clock seconds from ``time.monotonic()`` by default),
 so they work the same under ``use_sim_time`` and can be tested without ROS; the nodes fill
 ``diagnostic_updater`` tasks from :meth:`RateMeter.rate_hz`, :meth:`Window.percentile` and
-:class:`Counts`.
+:class:`Counts` (:mod:`politof_node.counters`, imported here for the nodes).
 """
 from __future__ import annotations
 
 import collections
 import threading
 import time
-from typing import Deque, Dict, Iterable, Optional
+from typing import Deque, Optional
 
 import numpy as np
+
+from ..counters import Counts  # noqa: F401
 
 OK, WARN, ERROR, STALE = 0, 1, 2, 3
 
@@ -69,36 +71,6 @@ class Window:
 
     def __len__(self) -> int:
         return len(self._v)
-
-
-class Counts:
-    """Named counters (e.g. malformed messages by reason) with a change detector."""
-
-    def __init__(self, names: Iterable[str] = ()):
-        self._c: Dict[str, int] = collections.OrderedDict((n, 0) for n in names)
-        self._lock = threading.Lock()
-        self._reported = 0
-
-    def inc(self, name: str, n: int = 1) -> None:
-        with self._lock:
-            self._c[name] = self._c.get(name, 0) + n
-
-    def snapshot(self) -> Dict[str, int]:
-        with self._lock:
-            return dict(self._c)
-
-    @property
-    def total(self) -> int:
-        with self._lock:
-            return sum(self._c.values())
-
-    def new_since_last_report(self) -> int:
-        """How many were counted since the previous call (for WARN while they keep coming)."""
-        with self._lock:
-            t = sum(self._c.values())
-            d = t - self._reported
-            self._reported = t
-            return d
 
 
 def fmt(v: float, digits: int = 3) -> str:

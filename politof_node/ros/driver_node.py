@@ -1,22 +1,11 @@
 """driver_node: the K10CR1 polarizer stage and the MLX75027 sensor, published as PolarTaps.
 
-Opens both devices by URL (``sim://`` for the emulators, one shared simulated world; the
-hardware URLs otherwise: the code path is the same), homes the stage, configures the sensor
-and runs an acquisition thread (:class:`Acquisition`, no ROS inside) over the devices'
-:class:`~politof_node.devices.sequencer.CaptureSequencer`:
-
-- ``pair`` / ``list``: move to each angle of ``angles_deg`` in turn, capture the four phases
-  and an ambient frame there;
-- ``continuous``: stream cross frames at the sensor's frame rate (the ambient frame of the
-  last refresh reused), and every ``parallel_every_s`` move to 0 deg, capture a parallel
-  frame and a fresh ambient, and move back (METHOD.md section 6: only sigma needs the
-  parallel frame);
-- ``idle``: no automatic captures (services only).
-
-It survives an unplug: a failing device is reported on /diagnostics (ERROR, with the
-error), reopened every ``reconnect_interval_s`` (the sensor re-runs its start-up sequence
-and configuration, the stage re-applies its parameters and homes again if it lost its
-homing), and acquisition carries on where it was, without a restart of the node.
+A thin rospy shell over :mod:`politof_node.devices.rig` (no ROS inside): the rig opens both
+devices by URL (``sim://`` for the emulators, one shared simulated world; the hardware URLs
+otherwise: the code path is the same), homes the stage, configures the sensor and runs the
+capture schedule of ``mode`` (``pair``, ``list``, ``continuous``, ``idle``) in a thread,
+recovering from unplugs without a restart of the node; this node publishes each capture,
+serves the services and reports the rig's state on /diagnostics.
 
 Parameters (private, ``~name``):
   ``stage_url`` (str, sim://stage?world=camera&time_scale=20)   K10CR1 URL
@@ -78,72 +67,52 @@ import math
 import threading
 import time
 from dataclasses import dataclass, field
-from typing import Callable, List, Optional
+from typing import List
 
+import diagnostic_updater
 import numpy as np
+import rospy
+import tf2_ros
+from geometry_msgs.msg import TransformStamped
+from sensor_msgs.msg import CameraInfo, JointState
+from std_msgs.msg import Header
 
-from ..config import ConfigError
+from politof_node import srv
+from politof_node.msg import PolarTaps
+from politof_node.srv import (CaptureOnceResponse, HomeStageResponse, SetAngleResponse,
+                              SimFaultResponse, WriteRegisterResponse)
+from ..config import PACKAGE_DIR, ConfigError, load_calibration
+from ..devices import mlx75027 as mlx
+from ..devices.errors import DeviceError
+from ..devices.mlx75027 import OutputMode
 from ..devices.registry import is_emulated
-from .diagnostics import ERROR, OK, WARN, Counts, RateMeter
-
-MODES = ("pair", "continuous", "list", "idle")
-OUTPUT_MODES = {"raw_a": "RAW_A", "raw_b": "RAW_B"}
+from ..devices.rig import Acquisition, Devices, RigConfig, Shot
+from .conversions import OPTICAL_FROM_LINK_QUATERNION, camera_info_from_yaml
+from .diagnostics import ERROR, OK, WARN, RateMeter
+from .params import config_from_params
+from .taps import taps_msg
 
 
 @dataclass
-class DriverConfig:
-    """The node's parameters (see the module docstring)."""
+class DriverConfig(RigConfig):
+    """The node's parameters (see the module docstring): the rig's and the ROS side's."""
 
-    stage_url: str = "sim://stage?world=camera&time_scale=20"
-    sensor_url: str = "sim://sensor?world=camera&scene=0&fog=thick&width=640&height=480"
     camera_name: str = "camera"
     frame_id: str = ""
     camera_info_url: str = ""
-    fmod_hz: float = 80e6
-    integration_time_us: float = 300.0
-    sensor_frame_rate_hz: float = 30.0
-    binning: int = 1
-    output_mode: str = "raw_a"
-    mode: str = "pair"
-    angles_deg: List[float] = field(default_factory=lambda: [90.0, 0.0])
-    parallel_every_s: float = 5.0
-    settle_s: float = 0.05
-    angle_tolerance_deg: float = 0.2
-    rate_hz: float = 0.0
-    home_on_start: bool = True
-    polarizer_zero_deg: float = 0.0
-    min_angle_deg: float = -180.0
-    max_angle_deg: float = 360.0
-    stage_velocity_deg_s: float = 10.0
     source_offset_m: List[float] = field(default_factory=list)
     calibration_file: str = ""
     saturation_dn: float = 1696.0
     allow_register_writes: bool = False
-    reconnect_interval_s: float = 1.0
     expected_rate_hz: float = 0.0
     publish_tf: bool = True
     joint_name: str = ""
 
     def __post_init__(self):
-        if self.mode not in MODES:
-            raise ConfigError(f"mode: {self.mode!r}; one of {', '.join(MODES)}")
-        if self.output_mode not in OUTPUT_MODES:
-            raise ConfigError(f"output_mode: {self.output_mode!r}; one of "
-                              f"{', '.join(OUTPUT_MODES)} (the estimator needs the offset)")
-        if not self.angles_deg:
-            raise ConfigError("angles_deg: need at least one angle")
-        for a in self.angles_deg:
-            self.check_angle(a)
-        if self.mode in ("pair", "continuous") and len(self.angles_deg) != 2:
-            raise ConfigError(f"angles_deg: {self.mode} mode takes [cross, parallel], got "
-                              f"{self.angles_deg} (mode 'list' cycles through any angles)")
+        super().__post_init__()
         if self.source_offset_m and len(self.source_offset_m) != 3:
             raise ConfigError("source_offset_m: three values [m] (or none: from the "
                               "calibration file)")
-        if self.binning not in (1, 2, 4, 8):
-            raise ConfigError(f"binning: 1, 2, 4 or 8, got {self.binning}")
-        if self.reconnect_interval_s <= 0:
-            raise ConfigError("reconnect_interval_s: must be > 0")
 
     @property
     def optical_frame(self) -> str:
@@ -157,388 +126,20 @@ class DriverConfig:
     def joint(self) -> str:
         return self.joint_name or f"{self.camera_name}_polarizer_joint"
 
-    def check_angle(self, angle_deg: float) -> None:
-        """LimitError-style check of a polarizer angle against the configured range."""
-        from ..devices.errors import LimitError
-        if not math.isfinite(angle_deg):
-            raise LimitError(f"angle {angle_deg}: not a finite number")
-        if not self.min_angle_deg <= angle_deg <= self.max_angle_deg:
-            raise LimitError(f"angle {angle_deg} deg outside [{self.min_angle_deg}, "
-                             f"{self.max_angle_deg}] (min_angle_deg, max_angle_deg)")
-
     def source_offset(self) -> List[float]:
         """The light source in the optical frame [m]: the parameter, or the calibration
         file's ``light_offset_m``."""
         if self.source_offset_m:
             return [float(v) for v in self.source_offset_m]
-        from ..config import load_calibration
         cal = load_calibration(self.calibration_file or None)
         return [float(v) for v in getattr(cal, "light_offset_m", [-0.04, 0.0, 0.0])]
-
-    def sensor_config(self):
-        """The :class:`SensorConfig` of these parameters (validated: LimitError)."""
-        from ..devices.mlx75027 import SensorConfig
-        return SensorConfig(fmod_hz=self.fmod_hz, tint_us=self.integration_time_us,
-                            frame_rate_hz=self.sensor_frame_rate_hz,
-                            output_mode=OUTPUT_MODES[self.output_mode],
-                            binning=self.binning).validate()
-
-
-def wrap_deg(a: float) -> float:
-    """Angle [deg] in (-180, 180]."""
-    a = math.fmod(a, 360.0)
-    if a > 180.0:
-        a -= 360.0
-    elif a <= -180.0:
-        a += 360.0
-    return a + 0.0
-
-
-@dataclass
-class Shot:
-    """One capture ready to publish: ``raw`` (a devices.sensor.RawCapture), the polarizer
-    angles [deg] relative to the source, the ambient sum (H, W) with its frame count and
-    host (monotonic) time."""
-
-    raw: object
-    angle_commanded_deg: float
-    angle_measured_deg: float
-    ambient_sum: np.ndarray
-    ambient_count: int
-    ambient_time: float
-
-
-class _Tagged:
-    """A device whose DeviceErrors say which device raised them (``_politof_device``), so
-    errors coming out of the sequencer can be attributed to the stage or the sensor."""
-
-    def __init__(self, obj, name: str):
-        self._obj = obj
-        self._name = name
-
-    def __getattr__(self, attr):
-        v = getattr(self._obj, attr)
-        if not callable(v):
-            return v
-
-        def call(*args, **kw):
-            from ..devices.errors import DeviceError
-            try:
-                return v(*args, **kw)
-            except DeviceError as e:
-                e._politof_device = self._name
-                raise
-        return call
-
-
-class Devices:
-    """The two devices, the capture sequencer over them, their open/reconnect state and
-    error counters. Thread-safe through ``lock``, which every user holds while talking to a
-    device (the sequencer is not thread-safe by itself)."""
-
-    def __init__(self, cfg: DriverConfig):
-        self.cfg = cfg
-        self.lock = threading.RLock()
-        self.stage = None
-        self.sensor = None
-        self.sequencer = None                # devices.sequencer.CaptureSequencer
-        self.stage_error = "not opened yet"
-        self.sensor_error = "not opened yet"
-        self.errors = Counts()
-        self.stage_reconnects = 0
-        self.sensor_reopens = 0
-        self.events: List[str] = []
-        self.angle_commanded = math.nan      # relative to the source [deg]
-        self.angle_measured = math.nan
-        self._next_try = {"stage": 0.0, "sensor": 0.0}
-
-    def _note(self, text: str) -> None:
-        self.events.append(f"{time.strftime('%H:%M:%S')} {text}")
-        del self.events[:-20]
-
-    @property
-    def ok(self) -> bool:
-        return self.sequencer is not None and not self.stage_error and not self.sensor_error
-
-    # -- open / recover ----------------------------------------------------------------------
-    def ensure(self, log: Callable[[str], None]) -> bool:
-        """Open or reopen whatever is down (rate limited); True when both are usable."""
-        now = time.monotonic()
-        changed = False
-        if self.sensor is None or self.sensor_error:
-            if now >= self._next_try["sensor"]:
-                self._next_try["sensor"] = now + self.cfg.reconnect_interval_s
-                changed |= self._recover_sensor(log)
-        if self.stage is None or self.stage_error:
-            if now >= self._next_try["stage"]:
-                self._next_try["stage"] = now + self.cfg.reconnect_interval_s
-                changed |= self._recover_stage(log)
-        if changed or (self.sequencer is None and not self.stage_error
-                       and not self.sensor_error):
-            self.new_sequencer()
-        return self.ok
-
-    def new_sequencer(self) -> None:
-        """A fresh sequencer: after a (re)open or a homing its cached angle means nothing."""
-        from ..devices.sequencer import CaptureSequencer, SequencerConfig
-        self.sequencer = None
-        if self.stage is None or self.sensor is None or self.stage_error or self.sensor_error:
-            return
-        c = self.cfg
-        mode = c.mode if c.mode in ("pair", "continuous", "list") else "list"
-        sc = SequencerConfig(mode=mode, angles_deg=list(c.angles_deg),
-                             parallel_every_s=c.parallel_every_s, settle_s=c.settle_s,
-                             ambient_every=1, polarizer_zero_deg=c.polarizer_zero_deg,
-                             angle_tolerance_deg=c.angle_tolerance_deg)
-        self.sequencer = CaptureSequencer(_Tagged(self.stage, "stage"),
-                                          _Tagged(self.sensor, "sensor"), sc)
-        self.angle_commanded = self.angle_measured = math.nan
-
-    def _unavailable(self, which: str, e: Exception, log) -> bool:
-        """Count and report (once per distinct error) that the stage or sensor is away."""
-        self.errors.inc(f"{which} {type(e).__name__}")
-        msg = f"{type(e).__name__}: {e}"
-        if msg != getattr(self, f"{which}_error"):
-            log(f"{which} unavailable: {msg}; retrying every "
-                f"{self.cfg.reconnect_interval_s:g} s")
-        setattr(self, f"{which}_error", msg)
-        return False
-
-    def _recover_sensor(self, log) -> bool:
-        from ..devices.errors import DeviceError
-        from ..devices.registry import open_sensor
-        try:
-            if self.sensor is None:
-                # the driver reconnects itself (not inside capture()), so that an unplug is
-                # seen, reported on /diagnostics and retried without blocking for long
-                self.sensor = open_sensor(self.cfg.sensor_url, self.cfg.sensor_config(),
-                                          auto_reconnect=False,
-                                          reconnect_timeout_s=self.cfg.reconnect_interval_s)
-                self._note(f"sensor opened ({self.sensor.serial})")
-            else:
-                self.sensor.reconnect(self.sensor_error or "reconnect")
-                self.sensor_reopens += 1
-                self._note("sensor reconnected, configuration re-applied")
-            self.sensor_error = ""
-            log(self.events[-1])
-            return True
-        except DeviceError as e:
-            return self._unavailable("sensor", e, log)
-
-    def _recover_stage(self, log) -> bool:
-        from ..devices.errors import DeviceError
-        from ..devices.registry import open_stage
-        try:
-            if self.stage is None:
-                self.stage = open_stage(self.cfg.stage_url,
-                                        velocity_deg_s=self.cfg.stage_velocity_deg_s)
-                self._note(f"stage opened ({self.stage.info.serial})")
-                if self.cfg.home_on_start:
-                    self.stage.home()
-                    self._note("stage homed")
-            else:
-                rep = self.stage.reconnect(timeout=self.cfg.reconnect_interval_s,
-                                           rehome=self.cfg.home_on_start)
-                self.stage_reconnects += 1
-                self._note(f"stage reconnected: {rep.message}")
-            self.stage_error = ""
-            log(self.events[-1])
-            return True
-        except DeviceError as e:
-            return self._unavailable("stage", e, log)
-
-    def fail(self, exc: BaseException, which: Optional[str] = None) -> str:
-        """Record a device error (attributed by its tag, else to ``which``, else the stage:
-        the sequencer's own errors are about the polarizer angle); disconnects mark the
-        device for reopening. Returns the device name."""
-        from ..devices.errors import DeviceDisconnected, DeviceNotFound
-        which = getattr(exc, "_politof_device", None) or which or "stage"
-        self.errors.inc(f"{which} {type(exc).__name__}")
-        self._note(f"{which}: {type(exc).__name__}: {exc}")
-        if isinstance(exc, (DeviceDisconnected, DeviceNotFound)):
-            setattr(self, f"{which}_error", f"{type(exc).__name__}: {exc}")
-            self._next_try[which] = 0.0
-            self.sequencer = None
-        else:
-            # the sequencer's cached angle may be wrong after a failed move or capture
-            self.new_sequencer()
-        return which
-
-    # -- the operations (callers hold the lock) -----------------------------------------------
-    def move(self, angle_deg: float) -> float:
-        """Move the polarizer to ``angle_deg`` relative to the source (checked against the
-        configured range); the measured angle [deg]."""
-        self.cfg.check_angle(angle_deg)
-        self.angle_commanded, self.angle_measured = float(angle_deg), math.nan
-        self.angle_measured = float(self.sequencer.move(float(angle_deg)))
-        return self.angle_measured
-
-    def capture_at(self, angle_deg: float):
-        """A sequencer capture (taps + ambient policy) at ``angle_deg``: a PolarCapture."""
-        self.cfg.check_angle(angle_deg)
-        if self.angle_commanded != angle_deg:
-            self.angle_commanded, self.angle_measured = float(angle_deg), math.nan
-        cap = self.sequencer.capture_at(float(angle_deg))
-        self.angle_commanded = cap.commanded_angle_deg
-        self.angle_measured = cap.measured_angle_deg
-        return cap
-
-    def close(self) -> None:
-        for d in (self.sensor, self.stage):
-            try:
-                if d is not None:
-                    d.close()
-            except Exception:
-                pass
-
-
-def ambient_of(raw):
-    """(sum (H, W) uint16, count) of a RawCapture's ambient phase frames (an exact integer
-    image, unlike their mean)."""
-    a = np.asarray(raw.ambient_phases, dtype=np.float64)
-    s = np.rint(a.sum(axis=0))
-    return np.clip(s, 0, 65535).astype(np.uint16), int(a.shape[0])
-
-
-class Acquisition:
-    """The capture schedule of ``mode`` as a thread, emitting :class:`Shot` objects.
-
-    Moves and captures with an ambient frame go through the lead's
-    :class:`politof_node.devices.sequencer.CaptureSequencer` (pair and list modes, every
-    parallel visit of continuous mode); between the visits continuous mode streams the
-    sensor's frame sets (``MLX75027Sensor.frame_sets``) at the sensor's frame rate, with the
-    ambient frame of the last visit. ROS-free: ``emit(shot)`` publishes, ``log(text)`` logs.
-    Device errors go to :meth:`Devices.fail`; the loop waits for :meth:`Devices.ensure` to
-    bring the device back and resumes the schedule.
-    """
-
-    def __init__(self, cfg: DriverConfig, dev: Devices, emit: Callable[[Shot], None],
-                 log: Callable[[str], None]):
-        self.cfg = cfg
-        self.dev = dev
-        self.emit = emit
-        self.log = log
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, name="acquisition", daemon=True)
-        self._ambient = None            # (sum, count, host time) of the newest ambient
-        self._last_parallel = -math.inf
-        self._idx = 0
-
-    def start(self) -> "Acquisition":
-        self._thread.start()
-        return self
-
-    def stop(self, timeout: float = 5.0) -> None:
-        self._stop.set()
-        self._thread.join(timeout)
-
-    def _pace(self, t0: float) -> None:
-        if self.cfg.rate_hz > 0:
-            left = 1.0 / self.cfg.rate_hz - (time.monotonic() - t0)
-            if left > 0:
-                self._stop.wait(left)
-
-    def _run(self) -> None:
-        from ..devices.errors import DeviceError
-        while not self._stop.is_set():
-            with self.dev.lock:
-                ok = self.dev.ensure(self.log)
-            if not ok:
-                self._stop.wait(0.1)
-                continue
-            if self.cfg.mode == "idle":
-                self._stop.wait(0.1)
-                continue
-            try:
-                if self.cfg.mode == "continuous":
-                    self._continuous()
-                else:
-                    self._step_list()
-            except DeviceError as e:
-                with self.dev.lock:
-                    which = self.dev.fail(e)
-                self.log(f"{which} error: {type(e).__name__}: {e}")
-                self._stop.wait(0.05)
-            except Exception as e:  # keep the node alive; the error is counted and logged
-                self.dev.errors.inc(f"driver {type(e).__name__}")
-                self.log(f"acquisition error: {type(e).__name__}: {e}")
-                self._stop.wait(0.5)
-
-    # -- one shot at an angle -----------------------------------------------------------------
-    def shot(self, angle: float) -> Shot:
-        """Move if needed and capture (taps and an ambient frame) at ``angle``; the caller
-        holds the device lock."""
-        cap = self.dev.capture_at(angle)
-        raw = cap.raw
-        if getattr(raw, "ambient_phases", None) is not None:
-            s, n = ambient_of(raw)
-            self._ambient = (s, n, float(raw.ambient_host_timestamps_s[0]))
-        if self._ambient is None:
-            raise RuntimeError("no ambient frame yet")
-        s, n, t = self._ambient
-        return Shot(raw, cap.commanded_angle_deg, cap.measured_angle_deg, s, n, t)
-
-    def _step_list(self) -> None:
-        t0 = time.monotonic()
-        angle = float(self.cfg.angles_deg[self._idx % len(self.cfg.angles_deg)])
-        with self.dev.lock:
-            shot = self.shot(angle)
-        self._idx += 1
-        self.emit(shot)
-        self._pace(t0)
-
-    def _continuous(self) -> None:
-        from ..devices.errors import DeviceError
-        cross, par = (float(a) for a in self.cfg.angles_deg)
-        with self.dev.lock:
-            shot = self.shot(cross)             # a fresh ambient at the cross angle
-        self.emit(shot)
-        if time.monotonic() - self._last_parallel >= self.cfg.parallel_every_s:
-            with self.dev.lock:
-                shot = self.shot(par)
-            self._last_parallel = time.monotonic()
-            self.emit(shot)
-            return                  # back to the cross angle (with a fresh ambient) first
-        # stream cross frames until the next parallel visit is due
-        it = None
-        try:
-            while not self._stop.is_set():
-                t0 = time.monotonic()
-                if t0 - self._last_parallel >= self.cfg.parallel_every_s:
-                    return
-                with self.dev.lock:
-                    if self.dev.sequencer is None or self.dev.angle_commanded != cross:
-                        return      # a service moved the stage, or a device failed
-                    if it is None:
-                        it = self.dev.sensor.frame_sets()
-                    try:
-                        raw = next(it)
-                    except DeviceError as e:
-                        e._politof_device = "sensor"
-                        raise
-                    s, n, ta = self._ambient
-                    shot = Shot(raw, self.dev.angle_commanded, self.dev.angle_measured,
-                                s, n, ta)
-                self.emit(shot)
-                self._pace(t0)
-        finally:
-            if it is not None:
-                it.close()
 
 
 class DriverNode:
     """Publishers, services, diagnostics and the acquisition thread."""
 
     def __init__(self, cfg: DriverConfig):
-        import rospy
-        import diagnostic_updater
-        from sensor_msgs.msg import CameraInfo, JointState
-        from politof_node.msg import PolarTaps
-        from politof_node import srv
-        from .conversions import camera_info_from_yaml
-
         self.cfg = cfg
-        from ..config import PACKAGE_DIR
         self._ci_source = cfg.camera_info_url or str(PACKAGE_DIR / "config" / "camera_info.yaml")
         camera_info_from_yaml(self._ci_source)       # fail early on a bad file
         self._ci_cache = {}
@@ -574,10 +175,6 @@ class DriverNode:
 
     # -- publishing ----------------------------------------------------------------------------
     def _publish_tf(self) -> None:
-        import tf2_ros
-        from geometry_msgs.msg import TransformStamped
-        import rospy
-        from .conversions import OPTICAL_FROM_LINK_QUATERNION
         t = TransformStamped()
         t.header.stamp = rospy.Time.now()
         t.header.frame_id = self.cfg.link_frame
@@ -589,20 +186,15 @@ class DriverNode:
         self._tf.sendTransform(t)
 
     def camera_info(self, width: int, height: int):
-        from .conversions import camera_info_from_yaml
         key = (width, height)
         if key not in self._ci_cache:
             self._ci_cache[key] = camera_info_from_yaml(self._ci_source, width, height)
         return self._ci_cache[key]
 
     def _ros_time(self, host_monotonic_s: float):
-        import rospy
         return rospy.Time.now() - rospy.Duration.from_sec(time.monotonic() - host_monotonic_s)
 
     def make_msg(self, shot: Shot):
-        from std_msgs.msg import Header
-        from ..devices.mlx75027 import OutputMode
-        from .taps import taps_msg
         raw = shot.raw
         stamp = self._ros_time(float(raw.host_timestamps_s[0]))
         h = Header(stamp=stamp, frame_id=self.cfg.optical_frame)
@@ -630,7 +222,6 @@ class DriverNode:
         return m
 
     def _emit(self, shot: Shot):
-        from sensor_msgs.msg import JointState
         with self._emit_lock:
             m = self.make_msg(shot)
             self.pub_taps.publish(m)
@@ -648,8 +239,6 @@ class DriverNode:
 
     # -- services ------------------------------------------------------------------------------
     def _srv_home(self, req):
-        from politof_node.srv import HomeStageResponse
-        from ..devices.errors import DeviceError
         if not (req.timeout_s == 0 or 0 < req.timeout_s <= 300):
             return HomeStageResponse(False, f"timeout_s {req.timeout_s}: 0 (default) or "
                                             "(0, 300] s", math.nan)
@@ -666,8 +255,6 @@ class DriverNode:
         return HomeStageResponse(True, "homed", st.position_deg)
 
     def _srv_set_angle(self, req):
-        from politof_node.srv import SetAngleResponse
-        from ..devices.errors import DeviceError
         try:
             self.cfg.check_angle(req.angle_deg)
         except ValueError as e:
@@ -686,8 +273,6 @@ class DriverNode:
         return SetAngleResponse(True, f"at {got:.3f} deg", got)
 
     def _publish_joint(self, angle_deg: float):
-        import rospy
-        from sensor_msgs.msg import JointState
         js = JointState()
         js.header.stamp = rospy.Time.now()
         js.header.frame_id = self.cfg.optical_frame
@@ -696,9 +281,6 @@ class DriverNode:
         self.pub_joint.publish(js)
 
     def _srv_capture(self, req):
-        from politof_node.msg import PolarTaps
-        from politof_node.srv import CaptureOnceResponse
-        from ..devices.errors import DeviceError
         angle = None if math.isnan(req.angle_deg) else float(req.angle_deg)
         if angle is not None:
             try:
@@ -719,20 +301,14 @@ class DriverNode:
                                                PolarTaps())
             try:
                 shot = self.acq.shot(angle)
-            except (DeviceError, RuntimeError) as e:
-                which = getattr(e, "_politof_device", "sensor")
-                if isinstance(e, DeviceError):
-                    which = self.dev.fail(e)
-                return CaptureOnceResponse(False, f"{which}: {type(e).__name__}: {e}",
-                                           PolarTaps())
+            except DeviceError as e:
+                self.dev.fail(e)
+                return CaptureOnceResponse(False, f"{type(e).__name__}: {e}", PolarTaps())
         m = self._emit(shot)
         return CaptureOnceResponse(True, f"seq {m.seq_id} at {shot.angle_measured_deg:.3f} deg",
                                    m)
 
     def _srv_write_register(self, req):
-        from politof_node.srv import WriteRegisterResponse
-        from ..devices import mlx75027 as mlx
-        from ..devices.errors import DeviceError
         if not self.cfg.allow_register_writes:
             return WriteRegisterResponse(False, "register writes are disabled: set the "
                                                 "driver's allow_register_writes parameter", 0)
@@ -755,12 +331,10 @@ class DriverNode:
             except DeviceError as e:
                 self.dev.fail(e, "sensor")
                 return WriteRegisterResponse(False, f"{type(e).__name__}: {e}", 0)
-        import rospy
         rospy.logwarn(f"raw register write 0x{a:04X} = 0x{v:02X} (read back 0x{rb:02X})")
         return WriteRegisterResponse(True, f"0x{a:04X} = 0x{v:02X}", rb)
 
     def _srv_sim_fault(self, req):
-        from politof_node.srv import SimFaultResponse
         if req.device not in ("stage", "sensor") or req.action not in ("unplug", "replug"):
             return SimFaultResponse(False, "device: stage or sensor; action: unplug or replug")
         d = self.dev.stage if req.device == "stage" else self.dev.sensor
@@ -862,16 +436,13 @@ class DriverNode:
 
 
 def main(argv=None) -> int:
-    import rospy
-    from ..devices.errors import LimitError
-    from .params import config_from_params
     rospy.init_node("driver_node", argv=argv)
     try:
         cfg = config_from_params(DriverConfig)
         cfg.sensor_config()
         DriverNode(cfg)
-    except (ConfigError, LimitError, ValueError, OSError) as e:
-        rospy.logfatal(f"driver_node: {e}")
+    except (ConfigError, DeviceError, ValueError, OSError) as e:
+        rospy.logfatal(f"driver_node: {type(e).__name__}: {e}")
         return 2
     rospy.loginfo(f"driver_node: {cfg.mode} mode, stage {cfg.stage_url}, "
                   f"sensor {cfg.sensor_url}")

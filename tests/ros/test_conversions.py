@@ -1,5 +1,4 @@
 """Message conversions and PolarTaps checks, without a ROS graph (generated messages only)."""
-import math
 
 import numpy as np
 import pytest
@@ -138,16 +137,17 @@ def test_params_coerce_and_refuse_unknown():
         config_from_mapping(ProcessingNodeConfig, {"queue_size": 1.5})
 
 
-def test_driver_config_checks_limits():
-    from politof_node.devices.errors import LimitError
+def test_driver_config_adds_the_ros_side_to_the_rig_checks():
+    # the rig's own checks are tested without ROS in tests/test_rig.py
     from politof_node.ros.driver_node import DriverConfig
     with pytest.raises(ConfigError, match="mode"):
         DriverConfig(mode="burst")
-    with pytest.raises(LimitError):
-        DriverConfig(angles_deg=[90.0, 400.0])
-    with pytest.raises(LimitError):
-        DriverConfig(fmod_hz=120e6).sensor_config()
-    assert math.isclose(DriverConfig().sensor_config().fmod_hz, 80e6)
+    with pytest.raises(ConfigError, match="source_offset_m"):
+        DriverConfig(source_offset_m=[0.04, 0.0])
+    c = config_from_mapping(DriverConfig, {"binning": "2", "publish_tf": "false",
+                                           "camera_name": "cam"})
+    assert c.sensor_config().binning == 2 and c.publish_tf is False
+    assert c.optical_frame == "cam_optical_frame" and c.joint == "cam_polarizer_joint"
 
 
 def test_depth_cloud_equals_geometry_points():

@@ -10,6 +10,8 @@ from __future__ import annotations
 import threading
 from typing import Callable, Dict, Optional
 
+from ...sim import World
+
 _LOCK = threading.Lock()
 _WORLDS: Dict[str, "SimWorld"] = {}
 
@@ -51,7 +53,6 @@ class SimWorld:
         """The simulator's World for this scene (built once, thread-safe)."""
         with self._lock:
             if self._world is None:
-                from ...sim import World
                 self._world = World.from_params(**self.params)
             return self._world
 

@@ -60,6 +60,7 @@ from typing import Deque, List, Optional, Tuple
 
 from .. import apt
 from ..apt import MAX_ACCELERATION_DEG_S2, MAX_VELOCITY_DEG_S
+from .simworld import get_world
 
 _log = logging.getLogger(__name__)
 
@@ -312,7 +313,6 @@ class K10CR1Emulator:
                                             daemon=True)
             self._thread.start()
         if self.world is not None:
-            from .simworld import get_world
             get_world(self.world).register_stage(self.physical_angle_deg)
         _log.info("K10CR1 emulator %d on %s (%s), time_scale %.3g", self.serial_number,
                   self.port, self.pty_path, self.time_scale)

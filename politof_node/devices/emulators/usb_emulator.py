@@ -62,6 +62,7 @@ from .. import mlx75027 as mlx
 from .. import usb_protocol as proto
 from ..errors import LimitError
 from ..usb_protocol import BridgeError, Flag, Request
+from .simworld import get_world
 
 # libusb error codes, as pyusb's libusb1 backend reports them
 LIBUSB_ERROR_NO_DEVICE = -4
@@ -866,7 +867,6 @@ class EmulatedBackend(usb.backend.IBackend):
                  bus: int = 1, **board_kw):
         super().__init__()
         if world is None or isinstance(world, str):
-            from .simworld import get_world
             world = get_world(world or "default")
         if isinstance(clock, VirtualClock):
             clock, sleep = clock.now, clock.sleep
