@@ -12,6 +12,6 @@ max_latency_s: 0.05           # diagnostics WARN above this p99 stamp-to-publish
 queue_size: 4                 # subscriber queue [messages]
 publish_thread: false         # send the outputs of frame n while computing frame n + 1
 gil_switch_interval_s: 0.001  # sys.setswitchinterval: the worker yields the interpreter sooner [s]
-fast_receive: true            # one socket read per large message (politof_node.ros.transport)
+fast_receive: true            # one socket read per large message (politof_node.ros.socket_patch)
 freeze_gc_after_frames: 30    # then gc.collect() + gc.freeze() once (0: never)
 timing_log: ''                # a CSV line per published frame: its timeline (bench/bench_ros.py)

@@ -60,7 +60,7 @@ from . import apt
 from .apt import MAX_ACCELERATION_DEG_S2, MAX_VELOCITY_DEG_S, move_duration_s
 from .errors import (DeviceDisconnected, DeviceError, DeviceFault, DeviceNotFound,
                      DeviceTimeout, LimitError, ProtocolError, names_device_errors)
-from .urls import parse_url, query_bool, query_float, query_int
+from .urls import query_bool, query_float, query_int
 
 _log = logging.getLogger(__name__)
 

@@ -16,7 +16,7 @@ Parameters (private, ``~name``):
   ``normal_max_neighbors`` (int, 30)     at most this many neighbours per normal
   ``min_points`` (int, 10)               fewer finite points: publish the cloud unfiltered
   ``fast_receive`` (bool, true)          read each cloud with one socket read
-                                         (politof_node.ros.transport)
+                                         (politof_node.ros.socket_patch)
 
 Subscribes:
   ``depth/points`` (sensor_msgs/PointCloud2)   organized cloud of processing_node

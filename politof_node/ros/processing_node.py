@@ -49,7 +49,7 @@ Parameters (private, ``~name``):
                                          (Python's default is 0.005; bench/bench_ros.py
                                          measures both, docs/ROS.md)
   ``fast_receive`` (bool, true)           read each large message with one socket read
-                                         (politof_node.ros.transport) instead of rospy's
+                                         (politof_node.ros.socket_patch) instead of rospy's
                                          piecewise reads; same messages, fewer interpreter
                                          lock hand-overs
   ``freeze_gc_after_frames`` (int, 30)   after this many frames (and the first state), one

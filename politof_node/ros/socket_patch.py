@@ -16,7 +16,7 @@ free for the other threads, and rospy's loop sees an empty buffer again. Message
 than :data:`MIN_BYTES`, or already complete in rospy's buffer, go through rospy's own code.
 The callbacks get messages of the same types with the same bytes (``uint8[]`` fields as
 ``bytes``; an ``AnyMsg`` keeps the received buffer, a ``bytearray``, as its serialized
-form), and ``queue_size`` works as before (``tests/ros/test_transport.py``).
+form), and ``queue_size`` works as before (``tests/ros/test_socket_patch.py``).
 
 One difference shows outside the messages: rospy's per-connection byte count (the bus
 statistics ``rosnode info`` reports) only sees the bytes its own reads took, a few kB of each
