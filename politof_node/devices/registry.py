@@ -24,7 +24,7 @@ from .errors import DeviceError, DeviceNotFound
 from .mlx75027 import SensorConfig
 from .mlx_driver import MLX75027Sensor
 from .stage import K10CR1, StageConfig
-from .urls import parse_url, query_bool
+from .urls import DeviceURL, parse_url, query_bool
 
 KINDS = ("stage", "sensor")
 
@@ -57,8 +57,7 @@ def schemes(kind: str) -> List[str]:
     return sorted(s for k, s in _BACKENDS if k == kind)
 
 
-def _backend(kind: str, url: str) -> Backend:
-    scheme = parse_url(url).scheme
+def _backend(kind: str, url: str, scheme: str) -> Backend:
     b = _BACKENDS.get((kind, scheme))
     if b is None:
         raise DeviceNotFound(f"no {kind} transport for scheme {scheme!r} (have "
@@ -69,13 +68,13 @@ def _backend(kind: str, url: str) -> Backend:
 
 def is_emulated(kind: str, url: str) -> bool:
     """True when ``url`` opens an emulator (whose faults can be injected)."""
-    return _backend(kind, url).emulated
+    return _backend(kind, url, parse_url(url).scheme).emulated
 
 
-def _open(kind: str, url: str, query: Mapping[str, str], config, options):
-    b = _backend(kind, url)
+def _open(kind: str, url: str, parts: DeviceURL, config, options):
+    b = _backend(kind, url, parts.scheme)
     try:
-        return b.open(url, parse_url(url).location, query, config, **options)
+        return b.open(url, parts.location, parts.query, config, **options)
     except DeviceError as e:
         e.named(kind, url)
         raise
@@ -87,10 +86,11 @@ def open_stage(url: str, config: Optional[StageConfig] = None, **overrides) -> K
     Any :class:`~.stage.StageConfig` field may be given in the query or as a keyword;
     ``home=1`` homes the stage after opening.  Raises DeviceNotFound for an unknown scheme
     or device, ValueError for an unknown parameter or a string that is not a URL."""
-    query = dict(parse_url(url).query)
+    parts = parse_url(url)
+    query = dict(parts.query)
     do_home = query_bool(query, "home", False)
     query.pop("home", None)
-    st = _open("stage", url, query, config, overrides)
+    st = _open("stage", url, parts._replace(query=query), config, overrides)
     if do_home:
         try:
             st.home()
@@ -108,7 +108,7 @@ def open_sensor(url: str, config: Optional[SensorConfig] = None,
     ``auto_reconnect``, ``reconnect_timeout_s``, ``capture_timeout_s``, ``clock``,
     ``sleep``). Raises DeviceNotFound if no device matches, LimitError for a bad
     parameter."""
-    return _open("sensor", url, parse_url(url).query, config, options)
+    return _open("sensor", url, parse_url(url), config, options)
 
 
 _OPENERS = {"stage": open_stage, "sensor": open_sensor}

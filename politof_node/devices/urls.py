@@ -40,11 +40,6 @@ def parse_url(url: str) -> DeviceURL:
     return DeviceURL(parts.scheme.lower(), unquote(parts.netloc + parts.path), query)
 
 
-def query_str(query: Mapping[str, str], key: str, default: Optional[str] = None) -> Optional[str]:
-    """The raw value of ``key``, or ``default``."""
-    return query.get(key, default)
-
-
 def query_float(query: Mapping[str, str], key: str, default: Optional[float] = None) -> Optional[float]:
     """``key`` as a float, or ``default`` when absent; ValueError names the key when bad."""
     if key not in query:
@@ -77,4 +72,4 @@ def query_bool(query: Mapping[str, str], key: str, default: Optional[bool] = Non
         raise ValueError(f"URL parameter {key}={query[key]!r} is not a boolean") from None
 
 
-__all__ = ["DeviceURL", "parse_url", "query_str", "query_float", "query_int", "query_bool"]
+__all__ = ["DeviceURL", "parse_url", "query_float", "query_int", "query_bool"]

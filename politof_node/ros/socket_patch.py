@@ -32,13 +32,17 @@ import socket
 import struct
 import threading
 
+from genpy import DeserializationError as _DeserializationError
+from rospy import AnyMsg as _AnyMsg
+from rospy.impl.tcpros_base import TCPROSTransportProtocol
+from rospy.impl.tcpros_base import TransportTerminated as _TransportTerminated
+from rospy.impl.tcpros_pubsub import TCPROSSub
+
 #: below this many bytes a message is read the rospy way
 MIN_BYTES = 1 << 16
 
 _lock = threading.Lock()
 _original = None
-# rospy's and genpy's names the reader needs, bound once by install()
-_AnyMsg = _TransportTerminated = _DeserializationError = None
 
 
 def _fast_read_messages(self, b, msg_queue, sock):
@@ -87,18 +91,12 @@ def install() -> bool:
 
     Returns False (and changes nothing) when rospy's subscriber protocol is not the one this
     was written against, i.e. it already reads from the socket itself."""
-    global _original, _AnyMsg, _TransportTerminated, _DeserializationError
-    import genpy
-    import rospy
-    from rospy.impl.tcpros_base import TCPROSTransportProtocol, TransportTerminated
-    from rospy.impl.tcpros_pubsub import TCPROSSub
+    global _original
     with _lock:
         if _original is not None:
             return True
         if TCPROSSub.read_messages is not TCPROSTransportProtocol.read_messages:
             return False
-        _AnyMsg, _TransportTerminated = rospy.AnyMsg, TransportTerminated
-        _DeserializationError = genpy.DeserializationError
         _original = TCPROSSub.read_messages
         TCPROSSub.read_messages = _fast_read_messages
         return True
@@ -106,7 +104,6 @@ def install() -> bool:
 
 def uninstall() -> None:
     global _original
-    from rospy.impl.tcpros_pubsub import TCPROSSub
     with _lock:
         if _original is not None:
             if TCPROSSub.__dict__.get("read_messages") is _fast_read_messages:

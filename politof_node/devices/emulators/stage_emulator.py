@@ -275,10 +275,6 @@ class K10CR1Emulator:
             self._emu0 = 0.0
         return self._emu0 + (time.monotonic() - self._real0) * self.time_scale
 
-    def emu_time(self) -> float:
-        """Emulated time [s] since construction."""
-        return self._emu_now_raw()
-
     # -- power-on state -------------------------------------------------------------------------
     def _power_on(self, t: float, keep_position: bool) -> None:
         x, _ = self._profile.state(t)
