@@ -110,3 +110,12 @@ def test_the_device_layer_imports_no_ros_no_cli_and_has_no_cycle():
         if m not in state:
             visit(m, [])
     assert "politof_node.devices.registry" in graph["politof_node.devices.rig"]
+
+
+def test_the_cli_reports_a_bad_device_url_as_one_named_error(capsys):
+    from politof_node.cli import main as politof
+    assert politof(["stage", "status", "--stage", "tcp://x"]) == 2
+    err = capsys.readouterr().err
+    assert "DeviceNotFound: stage tcp://x: no stage transport for scheme 'tcp'" in err
+    assert politof(["devices"]) == 0
+    assert "sim://stage?world=cli" in capsys.readouterr().out

@@ -33,8 +33,10 @@ def _floats(text: str) -> List[float]:
 
 def cmd_devices(a) -> int:
     """List attached stages (FTDI serial ports) and sensor bridges (USB), and the emulators."""
+    import usb.core
     from serial.tools import list_ports
     from . import usb_protocol as proto
+    from .mlx_driver import serial_of
     print("rotation stages (serial ports with an FTDI/Thorlabs USB id):")
     n = 0
     for p in list_ports.comports():
@@ -45,17 +47,13 @@ def cmd_devices(a) -> int:
         print("  none attached")
     print("ToF sensor bridges (USB):")
     try:
-        import usb.core
         devs = list(usb.core.find(find_all=True, idVendor=proto.VENDOR_ID,
                                   idProduct=proto.PRODUCT_ID))
-    except Exception as e:        # no libusb backend on this machine
+    except (usb.core.NoBackendError, usb.core.USBError) as e:   # no libusb on this machine
         devs = []
         print(f"  (USB not available: {e})")
     for d in devs:
-        try:
-            serial = d.serial_number
-        except Exception:          # permissions: the id is still useful
-            serial = "?"
+        serial = serial_of(d) or "?"         # unreadable (permissions): the id still helps
         print(f"  usb://{proto.VENDOR_ID:04x}:{proto.PRODUCT_ID:04x}/{serial}   bus {d.bus} "
               f"address {d.address}")
     if not devs:
