@@ -259,12 +259,14 @@ class Devices:
         return cap
 
     def close(self) -> None:
-        for d in (self.sensor, self.stage):
+        """Close both devices (the stage left stopped); a failure to close one is counted
+        and does not keep the other open."""
+        for which, d in (("sensor", self.sensor), ("stage", self.stage)):
             try:
                 if d is not None:
                     d.close()
-            except Exception:
-                pass
+            except DeviceError as e:
+                self.errors.inc(f"{which} {type(e).__name__} on close")
 
 
 def ambient_of(raw):

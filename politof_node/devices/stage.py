@@ -60,7 +60,7 @@ from . import apt
 from .apt import MAX_ACCELERATION_DEG_S2, MAX_VELOCITY_DEG_S, move_duration_s
 from .errors import (DeviceDisconnected, DeviceError, DeviceFault, DeviceNotFound,
                      DeviceTimeout, LimitError, ProtocolError, names_device_errors)
-from .urls import query_bool, query_float, query_int
+from .urls import query_value
 
 _log = logging.getLogger(__name__)
 
@@ -1016,28 +1016,21 @@ class K10CR1:
 _KINDS = {"float": float, "int": int, "bool": bool, "str": str}
 
 
-def query_value(query, key: str, kind: type):
-    """``query[key]`` as ``kind`` (float, int, bool or str); ValueError names the key."""
-    if kind is bool:
-        return query_bool(query, key)
-    if kind is int:
-        return query_int(query, key)
-    if kind is float:
-        return query_float(query, key)
-    return query[key]
-
-
-def config_from_query(query, config: Optional[StageConfig], overrides, url: str) -> StageConfig:
+def config_from_query(query, config: Optional[StageConfig], overrides) -> StageConfig:
     """``config`` (default: :class:`StageConfig`) with the :class:`StageConfig` fields named
-    in ``query`` and then ``overrides`` replaced; ValueError for any other key."""
+    in ``query`` and then ``overrides`` replaced; LimitError (a ValueError) for any other
+    key or a value of the wrong type."""
     types = {f.name: _KINDS.get(str(f.type), str) for f in dataclasses.fields(StageConfig)}
     unknown = [k for k in query if k not in types]
     if unknown:
-        raise ValueError(f"{url}: unknown parameter(s) {', '.join(sorted(unknown))}")
-    values = {key: query_value(query, key, types[key]) for key in query}
+        raise LimitError(f"unknown parameter(s) {', '.join(sorted(unknown))}")
+    try:
+        values = {key: query_value(query, key, types[key]) for key in query}
+    except ValueError as e:
+        raise LimitError(str(e)) from None
     for key, v in overrides.items():
         if key not in types:
-            raise ValueError(f"unknown stage setting {key!r}")
+            raise LimitError(f"unknown stage setting {key!r}")
         values[key] = v
     base = config if config is not None else StageConfig()
     return dataclasses.replace(base, **values)
@@ -1047,7 +1040,7 @@ def open_serial(url: str, location: str, query, config: Optional[StageConfig] = 
                 **overrides) -> K10CR1:
     """``serial:///dev/ttyUSB0`` (a port path) or ``serial://55000123`` (the USB serial
     number of the FTDI port, found with serial.tools.list_ports at each open)."""
-    cfg = config_from_query(query, config, overrides, url)
+    cfg = config_from_query(query, config, overrides)
     if not location:
         raise DeviceNotFound(f"{url}: no port path or serial number")
     if location.isdigit():
@@ -1060,5 +1053,4 @@ URL_SCHEMES = {"serial": open_serial}
 
 
 __all__ = ["K10CR1", "StageStatus", "StageConfig", "StageInfo", "ReconnectReport",
-           "StageFault", "StageNotHomed", "open_serial", "config_from_query", "query_value",
-           "find_port", "normalize_deg", "plan_counter_target", "COUNTER_OVERFLOW_DEG"]
+           "StageFault", "StageNotHomed", "open_serial", "config_from_query", "find_port", "normalize_deg", "plan_counter_target", "COUNTER_OVERFLOW_DEG"]

@@ -72,4 +72,15 @@ def query_bool(query: Mapping[str, str], key: str, default: Optional[bool] = Non
         raise ValueError(f"URL parameter {key}={query[key]!r} is not a boolean") from None
 
 
-__all__ = ["DeviceURL", "parse_url", "query_float", "query_int", "query_bool"]
+def query_value(query: Mapping[str, str], key: str, kind: type):
+    """``query[key]`` as ``kind`` (float, int, bool; anything else: the text as given)."""
+    if kind is bool:
+        return query_bool(query, key)
+    if kind is int:
+        return query_int(query, key)
+    if kind is float:
+        return query_float(query, key)
+    return query[key]
+
+
+__all__ = ["DeviceURL", "parse_url", "query_float", "query_int", "query_bool", "query_value"]

@@ -424,7 +424,7 @@ class DriverNode:
                 stat.add("homed", str(s.homed))
                 stat.add("moving", str(s.moving))
                 stat.add("position [deg]", f"{s.position_deg:.3f}")
-            except Exception as e:  # the status is informational only
+            except DeviceError as e:  # the status is informational only
                 stat.add("status", f"{type(e).__name__}: {e}")
         return stat
 

@@ -21,8 +21,8 @@ from .. import usb_protocol as proto
 from ..errors import DeviceNotFound, LimitError
 from ..mlx75027 import SensorConfig
 from ..mlx_driver import MLX75027Sensor, serial_of
-from ..stage import K10CR1, StageConfig, config_from_query, query_value
-from ..urls import query_bool
+from ..stage import K10CR1, StageConfig, config_from_query
+from ..urls import query_value
 from .simworld import get_world
 from .stage_emulator import K10CR1Emulator
 from .usb_emulator import EmulatedBackend, VirtualClock
@@ -45,6 +45,14 @@ SENSOR_EMULATOR_KEYS = {"serial": str, "chip_id": int, "time_scale": float, "ske
                         "fifo": int, "jitter_s": float, "emu_seed": int}
 
 
+def _typed(query, keys) -> dict:
+    """The ``keys`` (name -> type) present in ``query``, converted; LimitError if one fails."""
+    try:
+        return {k: query_value(query, k, t) for k, t in keys.items() if k in query}
+    except ValueError as e:
+        raise LimitError(str(e)) from None
+
+
 def open_sim_stage(url: str, location: str, query, config: Optional[StageConfig] = None,
                    **overrides) -> K10CR1:
     """Start a :class:`K10CR1Emulator` on a pty, register its angle with the simulated world
@@ -56,11 +64,11 @@ def open_sim_stage(url: str, location: str, query, config: Optional[StageConfig]
         raise DeviceNotFound(f"sim:// knows 'stage', not {location!r}")
     query = dict(query)
     world = query.pop("world", "default")
-    emu_kwargs = {name: query_value(query, key, kind)
-                  for key, (name, kind) in STAGE_EMULATOR_KEYS.items() if key in query}
+    typed = _typed(query, {key: kind for key, (_, kind) in STAGE_EMULATOR_KEYS.items()})
+    emu_kwargs = {STAGE_EMULATOR_KEYS[key][0]: v for key, v in typed.items()}
     for key in STAGE_EMULATOR_KEYS:
         query.pop(key, None)
-    cfg = config_from_query(query, config, overrides, url)
+    cfg = config_from_query(query, config, overrides)
     if "time_scale" not in overrides:
         cfg = dataclasses.replace(cfg, time_scale=emu_kwargs.get("time_scale", 1.0))
     emu = K10CR1Emulator(world=world, **emu_kwargs).start()
@@ -72,13 +80,6 @@ def open_sim_stage(url: str, location: str, query, config: Optional[StageConfig]
         raise
 
 
-def _typed(query, keys) -> dict:
-    try:
-        return {k: t(query[k]) for k, t in keys.items() if k in query}
-    except ValueError as e:
-        raise LimitError(f"url: bad parameter value ({e})") from None
-
-
 def open_sim_sensor(url: str, location: str, query, config: Optional[SensorConfig] = None,
                     **options) -> MLX75027Sensor:
     """An :class:`EmulatedBackend` on the simulated world ``world`` and the MLX75027 driver
@@ -88,14 +89,11 @@ def open_sim_sensor(url: str, location: str, query, config: Optional[SensorConfi
     known = set(SENSOR_WORLD_KEYS) | set(SENSOR_EMULATOR_KEYS) | {"world", "virtual_time"}
     unknown = sorted(set(query) - known)
     if unknown:
-        raise LimitError(f"url: unknown parameter(s) {', '.join(unknown)}; known: "
+        raise LimitError(f"unknown parameter(s) {', '.join(unknown)}; known: "
                          f"{', '.join(sorted(known))}")
     wparams = _typed(query, SENSOR_WORLD_KEYS)
     eparams = _typed(query, SENSOR_EMULATOR_KEYS)
-    try:
-        virtual = query_bool(query, "virtual_time", False)
-    except ValueError as e:
-        raise LimitError(f"url: {e}") from None
+    virtual = _typed(query, {"virtual_time": bool}).get("virtual_time", False)
     world = get_world(query.get("world", "default"), **wparams)
     if virtual and "clock" not in options:
         vc = VirtualClock()
