@@ -50,7 +50,7 @@ class Recorder:
 
 
 @pytest.fixture
-def running(request):
+def running():
     """start(cfg) -> (devices, acquisition, recorder); everything stopped and closed after."""
     reset_worlds()
     started = []
