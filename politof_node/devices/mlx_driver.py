@@ -508,27 +508,27 @@ class MLX75027Sensor:
 
     def _check_open(self) -> None:
         if self._closed or self._dev is None:
-            raise DeviceDisconnected(f"sensor {self.serial} is closed")
+            raise DeviceDisconnected(f"bridge {self.serial} is closed")
 
     # -- control transfers -------------------------------------------------------------------
     def _usb_error(self, e: usb.core.USBError, what: str) -> DeviceError:
         if _is_disconnect(e):
-            return DeviceDisconnected(f"sensor {self.serial}: {what}: device gone ({e})")
+            return DeviceDisconnected(f"bridge {self.serial}: {what}: device gone ({e})")
         if isinstance(e, usb.core.USBTimeoutError):
-            return DeviceTimeout(f"sensor {self.serial}: {what}: timed out")
+            return DeviceTimeout(f"bridge {self.serial}: {what}: timed out")
         if e.errno == _errno.EPIPE:
             try:
                 st = self.status()
                 why = st.describe_error()
             except DeviceError:
                 why = "(status unavailable)"
-            return DeviceFault(f"sensor {self.serial}: bridge refused {what}: {why}")
-        return DeviceFault(f"sensor {self.serial}: {what}: {e}")
+            return DeviceFault(f"bridge {self.serial} refused {what}: {why}")
+        return DeviceFault(f"bridge {self.serial}: {what}: {e}")
 
     def _ctrl_out(self, req: Request, value: int = 0, data: bytes = b"",
                   timeout_ms: int = 1000) -> None:
         if self._dev is None:
-            raise DeviceDisconnected(f"sensor {self.serial} is not connected")
+            raise DeviceDisconnected(f"bridge {self.serial} is not connected")
         try:
             self._dev.ctrl_transfer(proto.REQTYPE_OUT, int(req), value, 0, data or None,
                                     timeout_ms)
@@ -537,7 +537,7 @@ class MLX75027Sensor:
 
     def _ctrl_in(self, req: Request, value: int, length: int, timeout_ms: int = 1000) -> bytes:
         if self._dev is None:
-            raise DeviceDisconnected(f"sensor {self.serial} is not connected")
+            raise DeviceDisconnected(f"bridge {self.serial} is not connected")
         try:
             return bytes(self._dev.ctrl_transfer(proto.REQTYPE_IN, int(req), value, 0, length,
                                                  timeout_ms))
@@ -581,7 +581,7 @@ class MLX75027Sensor:
         bad = [(a, v, got.get(a)) for a, v in want.items() if got.get(a) != v]
         if bad:
             a, v, g = bad[0]
-            raise DeviceFault(f"sensor {self.serial}: {len(bad)} registers read back wrong, "
+            raise DeviceFault(f"bridge {self.serial}: {len(bad)} registers read back wrong, "
                               f"e.g. 0x{a:04X} = 0x{g:02X}, written 0x{v:02X}")
 
     # -- start-up and configuration ----------------------------------------------------------
@@ -593,7 +593,7 @@ class MLX75027Sensor:
         try:
             self.chip_note = mlx.check_chip_id(ids[mlx.REG_DEVICE_TYPE])
         except LimitError as e:
-            raise DeviceFault(f"sensor {self.serial}: {e}") from None
+            raise DeviceFault(f"bridge {self.serial}: {e}") from None
         if self.chip_note:
             log.warning("sensor %s: %s", self.serial, self.chip_note)
         self.lot_number = mlx.lot_number(ids[mlx.REG_LOT_NR2], ids[mlx.REG_LOT_NR10])
@@ -688,7 +688,7 @@ class MLX75027Sensor:
                 break
             if self._clock() - t0 > self.reconnect_timeout_s:
                 self._closed = True
-                raise DeviceDisconnected(f"sensor {self.serial}: {reason}; not found again "
+                raise DeviceDisconnected(f"bridge {self.serial}: {reason}; not found again "
                                          f"within {self.reconnect_timeout_s:.1f} s")
             self._sleep(0.05)
         self._attach(devs[0])
@@ -696,7 +696,7 @@ class MLX75027Sensor:
         if was_streaming:
             self.start()
         self.reconnects += 1
-        msg = (f"sensor {self.serial}: {reason}; found again after "
+        msg = (f"bridge {self.serial}: {reason}; found again after "
                f"{self._clock() - t0:.2f} s, start-up sequence and configuration re-applied"
                f"{', stream restarted' if was_streaming else ''}")
         log.warning(msg)
@@ -759,7 +759,7 @@ class MLX75027Sensor:
             attempts += 1
             reasons.append(why)
             if attempts > retries:
-                raise DeviceFault(f"sensor {self.serial}: no complete frame set after "
+                raise DeviceFault(f"bridge {self.serial}: no complete frame set after "
                                   f"{attempts} attempts: {'; '.join(reasons[-4:])}")
             if soft:
                 self.software_trigger()
@@ -770,7 +770,7 @@ class MLX75027Sensor:
             remaining = deadline - self._clock()
             if remaining <= 0:
                 raise DeviceTimeout(
-                    f"sensor {self.serial}: no complete {'ambient' if want_ambient else 'lit'}"
+                    f"bridge {self.serial}: no complete {'ambient' if want_ambient else 'lit'}"
                     f" frame set within {timeout_s:.2f} s"
                     + (f" ({'; '.join(reasons[-4:])})" if reasons else ""))
             try:
