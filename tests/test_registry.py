@@ -30,6 +30,10 @@ def test_unknown_schemes_and_bad_parameters_are_one_named_error():
         open_stage("sim://stage?velocity_deg_s=25")
     with pytest.raises(ValueError, match="not a device URL"):
         open_stage("/dev/ttyUSB0")
+    with pytest.raises(DeviceNotFound, match="^stage usb://x: "):
+        registry.open_device("stage", "usb://x")
+    with pytest.raises(ValueError, match="device kind 'laser'"):
+        registry.open_device("laser", "sim://x")
 
 
 def test_a_new_transport_is_one_register_call(monkeypatch):
