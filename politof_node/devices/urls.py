@@ -6,7 +6,7 @@ A URL chooses the transport, as ``serial_for_url`` does in pyserial, so callers 
     sim://stage?world=default&time_scale=20   -> ("sim", "stage", {"world": "default", ...})
     serial:///dev/ttyUSB0                     -> ("serial", "/dev/ttyUSB0", {})
     serial://55000123                         -> ("serial", "55000123", {})
-    usb://0403:faf0?serial=123                -> ("usb", "0403:faf0", {"serial": "123"})
+    usb://1209:0001/PTOF0001                  -> ("usb", "1209:0001/PTOF0001", {})
 
 The location is the URL's netloc followed by its path, so both ``serial:///dev/x`` (empty
 netloc) and ``serial://55000123`` (netloc only) give what the user meant.
