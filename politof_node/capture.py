@@ -29,6 +29,9 @@ the tap order/sign and phase offset of the calibration file are applied.
 from __future__ import annotations
 
 import json
+import math
+import os
+import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Optional
@@ -222,33 +225,183 @@ def _json_default(o):
     raise TypeError(f"not JSON serialisable: {type(o).__name__}")
 
 
-def load_capture(path) -> Capture:
-    """Read and validate a capture file; :class:`CaptureError` names what is wrong."""
-    path = Path(path)
+#: largest array member a capture may declare [bytes]: the largest legitimate capture is 4
+#: frequencies x 12 polarizer angles x 4 taps x 480 x 640 float32 taps (225 MiB); 256 MiB
+#: leaves a margin. Override per call (``max_member_bytes``) or with the environment variable
+#: ``POLITOF_MAX_CAPTURE_MB`` (MiB; it sets this limit and twice it for the whole file).
+MAX_MEMBER_BYTES = 256 * 2 ** 20
+#: largest sum of all members read [bytes] (taps, ambient, depth_gt and the small ones)
+MAX_CAPTURE_BYTES = 2 * MAX_MEMBER_BYTES
+#: ``.npy`` header slack beyond the data [bytes] a member's uncompressed size may have
+_HEADER_SLACK = 1 << 16
+
+#: dtype kinds a member may have: booleans, integers, floats; ``meta_json`` also unicode
+_NUMERIC_KINDS = "biuf"
+
+
+@dataclass(frozen=True)
+class MemberHeader:
+    """What a member's ``.npy`` header declares, read before its data: ``shape``, ``dtype``,
+    ``nbytes`` (shape x itemsize [bytes]) and the member's uncompressed size [bytes]."""
+
+    shape: tuple
+    dtype: np.dtype
+    nbytes: int
+    file_size: int
+
+
+def _limits(max_member_bytes, max_capture_bytes):
+    """The size limits [bytes] in force: the arguments, else ``POLITOF_MAX_CAPTURE_MB``, else
+    :data:`MAX_MEMBER_BYTES` / :data:`MAX_CAPTURE_BYTES`."""
+    env = os.environ.get("POLITOF_MAX_CAPTURE_MB")
+    member, total = MAX_MEMBER_BYTES, MAX_CAPTURE_BYTES
+    if env:
+        try:
+            member = int(float(env) * 2 ** 20)
+        except ValueError:
+            raise CaptureError(f"POLITOF_MAX_CAPTURE_MB={env!r} is not a number [MiB]") from None
+        total = 2 * member
+    return (member if max_member_bytes is None else int(max_member_bytes),
+            total if max_capture_bytes is None else int(max_capture_bytes))
+
+
+def read_member_header(zf: zipfile.ZipFile, info: zipfile.ZipInfo) -> MemberHeader:
+    """The ``.npy`` header of one zip member, reading only the header's bytes (nothing of the
+    data is decompressed). Raises :class:`CaptureError` on a header numpy cannot parse."""
+    name = info.filename[:-4]
+    fmt = np.lib.format
     try:
-        npz = np.load(path, allow_pickle=False)
+        with zf.open(info) as fh:
+            version = fmt.read_magic(fh)
+            if version == (1, 0):
+                shape, _, dtype = fmt.read_array_header_1_0(fh)
+            elif version == (2, 0):
+                shape, _, dtype = fmt.read_array_header_2_0(fh)
+            else:
+                raise ValueError(f".npy format version {version} is not supported")
+    except CaptureError:
+        raise
+    except Exception as e:  # bad magic, unparsable header, truncated or corrupt member
+        raise CaptureError(f"{name}: not a readable .npy array ({e})") from None
+    if any(int(n) < 0 for n in shape):
+        raise CaptureError(f"{name}: negative dimension in shape {shape}")
+    nbytes = int(dtype.itemsize) * math.prod(int(n) for n in shape)
+    return MemberHeader(tuple(int(n) for n in shape), dtype, nbytes, int(info.file_size))
+
+
+def _check_header(name: str, h: MemberHeader, max_member_bytes: int) -> None:
+    """Refuse a member by its header alone: object or non-numeric dtypes, a declared or
+    uncompressed size beyond ``max_member_bytes``."""
+    if h.dtype.hasobject:
+        _fail(f"{name}: object (pickled) dtype {h.dtype} is not allowed in a capture")
+    kinds = _NUMERIC_KINDS + ("U" if name == "meta_json" else "")
+    if h.dtype.kind not in kinds or h.dtype.fields is not None:
+        _fail(f"{name}: dtype {h.dtype} is not a numeric array dtype")
+    if h.nbytes > max_member_bytes or h.file_size > max_member_bytes + _HEADER_SLACK:
+        size = max(h.nbytes, h.file_size)
+        _fail(f"{name}: declares {size / 2 ** 20:.6g} MiB (shape {h.shape}, {h.dtype}), beyond "
+              f"the {max_member_bytes / 2 ** 20:.0f} MiB limit of a capture member "
+              f"(POLITOF_MAX_CAPTURE_MB raises it)")
+    if h.file_size > h.nbytes + _HEADER_SLACK:
+        _fail(f"{name}: {h.file_size} bytes uncompressed for {h.nbytes} bytes of data "
+              f"declared: not a .npy member written by numpy")
+
+
+def _check_shapes(heads: dict) -> None:
+    """The members' declared shapes agree with each other (before any is read)."""
+    taps = heads["taps"].shape
+    if len(taps) not in (4, 5):
+        _fail(f"taps: expected shape (A, 4, H, W) or (F, A, 4, H, W), got {taps}")
+    amb = taps[:-3] + taps[-2:]
+    if heads["ambient"].shape != amb:
+        _fail(f"ambient: expected shape {amb} for taps of shape {taps}, got "
+              f"{heads['ambient'].shape}")
+    if heads["angles_deg"].shape != (taps[-4],):
+        _fail(f"angles_deg: expected shape ({taps[-4]},) for taps of shape {taps}, got "
+              f"{heads['angles_deg'].shape}")
+    fm = heads["fmod_hz"].shape
+    if len(fm) == 1 and (len(taps) != 5 or taps[0] != fm[0]):
+        _fail(f"taps: expected shape (F={fm[0]}, A, 4, H, W) for fmod_hz of shape {fm}, "
+              f"got {taps}")
+    if len(fm) != 1 and fm != () or (fm == () and len(taps) != 4):
+        _fail(f"fmod_hz: shape {fm} does not match taps of shape {taps} (a scalar for "
+              f"(A, 4, H, W), (F,) for (F, A, 4, H, W))")
+    if "depth_gt" in heads and heads["depth_gt"].shape != taps[-2:]:
+        _fail(f"depth_gt: expected shape {taps[-2:]}, got {heads['depth_gt'].shape}")
+
+
+def _read_member(zf: zipfile.ZipFile, info: zipfile.ZipInfo) -> np.ndarray:
+    name = info.filename[:-4]
+    try:
+        with zf.open(info) as fh:
+            return np.lib.format.read_array(fh, allow_pickle=False)
+    except Exception as e:  # CRC errors, truncated data, zlib errors
+        raise CaptureError(f"{name}: could not be read ({type(e).__name__}: {e})") from None
+
+
+def _open_zip(path: Path) -> zipfile.ZipFile:
+    """The capture's zip archive; a file that is not one is named as such."""
+    if path.is_dir():
+        raise CaptureError(f"{path}: is a directory, not a capture file (.npz)")
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(6)
     except FileNotFoundError:
         raise CaptureError(f"{path}: no such file") from None
-    except Exception as e:  # zip errors, truncated files, pickles
-        raise CaptureError(f"{path}: not a readable .npz capture ({e})") from None
-    with npz:
-        missing = [k for k in REQUIRED_KEYS if k not in npz.files]
-        if missing:
-            raise CaptureError(f"{path}: missing key(s) {', '.join(missing)}")
-        fm = npz["fmod_hz"]
-        meta = {}
-        if "meta_json" in npz.files:
-            try:
-                meta = json.loads(str(npz["meta_json"]))
-            except ValueError as e:
-                raise CaptureError(f"{path}: meta_json is not valid JSON ({e})") from None
+    except OSError as e:
+        raise CaptureError(f"{path}: cannot be read ({e.strerror})") from None
+    if not zipfile.is_zipfile(path):
+        what = ("a single .npy array" if head == b"\x93NUMPY" else
+                "empty" if not head else "not a zip archive, or truncated")
+        raise CaptureError(f"{path}: not a capture (.npz zip archive of arrays): {what}")
+    try:
+        return zipfile.ZipFile(path)
+    except (zipfile.BadZipFile, OSError, ValueError) as e:
+        raise CaptureError(f"{path}: not a capture (.npz zip archive of arrays): {e}") from None
+
+
+def _read_capture(zf: zipfile.ZipFile, max_member_bytes: int, max_capture_bytes: int) -> Capture:
+    infos = {i.filename[:-4]: i for i in zf.infolist() if i.filename.endswith(".npy")}
+    missing = [k for k in REQUIRED_KEYS if k not in infos]
+    if missing:
+        _fail(f"missing key(s) {', '.join(missing)}")
+    wanted = [k for k in REQUIRED_KEYS + ("dist", "depth_gt", "meta_json") if k in infos]
+    heads = {k: read_member_header(zf, infos[k]) for k in wanted}
+    for k, h in heads.items():
+        _check_header(k, h, max_member_bytes)
+    total = sum(h.nbytes for h in heads.values())
+    if total > max_capture_bytes:
+        _fail(f"the members declare {total / 2 ** 20:.6g} MiB together, beyond the "
+              f"{max_capture_bytes / 2 ** 20:.0f} MiB limit of a capture")
+    _check_shapes(heads)
+    arr = {k: _read_member(zf, infos[k]) for k in wanted}
+    meta = {}
+    if "meta_json" in arr:
         try:
-            return Capture(taps=npz["taps"], ambient=npz["ambient"],
-                           angles_deg=npz["angles_deg"],
-                           fmod_hz=float(fm) if fm.ndim == 0 else fm,
-                           K=npz["K"], light_offset_m=npz["light_offset_m"],
-                           dist=npz["dist"] if "dist" in npz.files else None,
-                           depth_gt=npz["depth_gt"] if "depth_gt" in npz.files else None,
-                           meta=meta)
+            meta = json.loads(str(arr["meta_json"]))
+        except ValueError as e:
+            _fail(f"meta_json is not valid JSON ({e})")
+        if not isinstance(meta, dict):
+            _fail(f"meta_json: expected a JSON object, got {type(meta).__name__}")
+    fm = arr["fmod_hz"]
+    return Capture(taps=arr["taps"], ambient=arr["ambient"], angles_deg=arr["angles_deg"],
+                   fmod_hz=float(fm) if fm.ndim == 0 else fm, K=arr["K"],
+                   light_offset_m=arr["light_offset_m"], dist=arr.get("dist"),
+                   depth_gt=arr.get("depth_gt"), meta=meta)
+
+
+def load_capture(path, max_member_bytes: Optional[int] = None,
+                 max_capture_bytes: Optional[int] = None) -> Capture:
+    """Read and validate a capture file; :class:`CaptureError` names what is wrong.
+
+    Every member's ``.npy`` header is read first and the file refused, before any array is
+    allocated or decompressed, when a member declares an object dtype, a size beyond
+    ``max_member_bytes`` (default :data:`MAX_MEMBER_BYTES`), all together beyond
+    ``max_capture_bytes`` (default :data:`MAX_CAPTURE_BYTES`), or shapes that disagree."""
+    path = Path(path)
+    limits = _limits(max_member_bytes, max_capture_bytes)
+    with _open_zip(path) as zf:
+        try:
+            return _read_capture(zf, *limits)
         except CaptureError as e:
             raise CaptureError(f"{path}: {e}") from None

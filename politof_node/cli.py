@@ -129,6 +129,7 @@ def write_outputs(out_dir, cap, out, geometry, dehazed=None) -> List[Path]:
     if dehazed is not None:
         npy("dehazed_intensity_dn.npy", dehazed.radiance)
         npy("dehaze_beta_z.npy", dehazed.beta_z)
+        npy("dehaze_bounded.npy", dehazed.bounded)
     pts = geometry.points(out.depth)
     p = d / "points.ply"
     write_ply(p, pts, out.amplitude)
@@ -329,7 +330,7 @@ def main(argv: Optional[List[str]] = None) -> int:
     from .devices.errors import DeviceError
     try:
         return int(args.fn(args) or 0)
-    except (CaptureError, ConfigError, ValueError, DeviceError) as e:
+    except (CaptureError, ConfigError, ValueError, DeviceError, OSError) as e:
         print(f"politof {args.command}: error: {type(e).__name__}: {e}", file=sys.stderr)
         return 2
 

@@ -6,8 +6,12 @@ directly. ``config/calibration.yaml`` and ``config/processing.yaml`` are the def
 """
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
+import os
+import shutil
+import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Optional
@@ -75,6 +79,14 @@ class Calibration:
             self.fog_start = FogStart(**self.fog_start)
         if isinstance(self.fog_end, dict):
             self.fog_end = FogStart(**self.fog_end)
+        if not isinstance(self.fog_start, FogStart) or \
+                not isinstance(self.fog_end, (FogStart, type(None))):
+            raise ConfigError("fog_start/fog_end: expected a mapping {kind, value_m} (fog_end "
+                              "may be null)")
+        for name in ("k0", "alpha", "phase_offset_rad", "saturation_dn", "polarizer_zero_deg"):
+            setattr(self, name, _number(name, getattr(self, name)))
+        if not self.saturation_dn > 0:
+            raise ConfigError(f"saturation_dn: must be > 0 DN, got {self.saturation_dn}")
         if self.fog_end is not None and self.fog_end.kind == self.fog_start.kind \
                 and self.fog_end.value_m <= self.fog_start.value_m:
             raise ConfigError("fog_end: must lie beyond fog_start")
@@ -88,7 +100,7 @@ class Calibration:
             raise ConfigError(f"phase_sign: must be 1 or -1, got {self.phase_sign}")
         if len(self.light_offset_m) != 3:
             raise ConfigError(f"light_offset_m: expected 3 values [m], got {self.light_offset_m}")
-        self.light_offset_m = [float(v) for v in self.light_offset_m]
+        self.light_offset_m = [_number("light_offset_m", v) for v in self.light_offset_m]
         if len(self.wiggle_path_m) != len(self.wiggle_error_m):
             raise ConfigError("wiggle_path_m and wiggle_error_m must have the same length")
         if self.k0_in_fog is not None:
@@ -161,8 +173,23 @@ class Settings:
             raise ConfigError(f"sigma_solver: must be 'table' or 'adam', got {self.sigma_solver!r}")
         if not (isinstance(self.backscatter_smoothing_px, int) and self.backscatter_smoothing_px >= 0):
             raise ConfigError("backscatter_smoothing_px: must be an integer >= 0")
+        for name in ("min_amplitude_dn", "min_pdi_amplitude_dn", "min_depth_m", "max_depth_m",
+                     "gain_dn_per_e", "read_noise_dn", "confidence_tolerance_m"):
+            setattr(self, name, _number(name, getattr(self, name)))
         if not 0 <= self.min_depth_m < self.max_depth_m:
             raise ConfigError("min_depth_m/max_depth_m: need 0 <= min < max")
+        for name in ("min_amplitude_dn", "min_pdi_amplitude_dn", "read_noise_dn"):
+            if getattr(self, name) < 0:
+                raise ConfigError(f"{name}: must be >= 0, got {getattr(self, name)}")
+        for name in ("gain_dn_per_e", "confidence_tolerance_m"):
+            if not getattr(self, name) > 0:
+                raise ConfigError(f"{name}: must be > 0, got {getattr(self, name)}")
+        if self.dehaze_P is not None and not 0 < _number("dehaze_P", self.dehaze_P) <= 1:
+            raise ConfigError(f"dehaze_P: must be in (0, 1] or null, got {self.dehaze_P}")
+        if self.dehaze_A_inf is not None and not _number("dehaze_A_inf", self.dehaze_A_inf) > 0:
+            raise ConfigError(f"dehaze_A_inf: must be > 0 DN or null, got {self.dehaze_A_inf}")
+        if not isinstance(self.baselines, dict):
+            raise ConfigError(f"baselines: expected a mapping of options, got {self.baselines!r}")
 
 
 def paper_settings(**overrides) -> Settings:
@@ -199,15 +226,34 @@ def to_dict(obj) -> dict:
     return dataclasses.asdict(obj)
 
 
+#: largest configuration YAML read [bytes]; the package's own are a few kB (a wiggle table
+#: of a thousand entries is ~40 kB)
+MAX_YAML_BYTES = 1 << 20
+
+
 def _read_yaml(path) -> dict:
+    """The top-level mapping of a YAML file; ConfigError for a missing, unreadable, too large
+    (> :data:`MAX_YAML_BYTES`), undecodable or invalid file, or one that is not a mapping."""
     path = Path(path)
     try:
-        with open(path) as fh:
-            data = yaml.safe_load(fh) or {}
+        with open(path, "rb") as fh:
+            raw = fh.read(MAX_YAML_BYTES + 1)
     except FileNotFoundError:
         raise ConfigError(f"{path}: no such file") from None
+    except IsADirectoryError:
+        raise ConfigError(f"{path}: is a directory, not a YAML file") from None
+    except OSError as e:
+        raise ConfigError(f"{path}: cannot be read ({e.strerror})") from None
+    if len(raw) > MAX_YAML_BYTES:
+        raise ConfigError(f"{path}: larger than {MAX_YAML_BYTES} bytes: not a configuration "
+                          "file")
+    try:
+        data = yaml.safe_load(raw.decode("utf-8")) or {}
+    except UnicodeDecodeError:
+        raise ConfigError(f"{path}: not a text (UTF-8) file") from None
     except yaml.YAMLError as e:
-        raise ConfigError(f"{path}: not valid YAML ({e})") from None
+        text = " ".join(str(e).split())
+        raise ConfigError(f"{path}: not valid YAML ({text})") from None
     if not isinstance(data, dict):
         raise ConfigError(f"{path}: expected a mapping at the top level")
     return data
@@ -215,26 +261,65 @@ def _read_yaml(path) -> dict:
 
 def load_calibration(path=None) -> Calibration:
     path = DEFAULT_CALIBRATION if path is None else path
+    data = _read_yaml(path)
     try:
-        return from_dict(Calibration, _read_yaml(path))
+        return from_dict(Calibration, data)
     except ConfigError as e:
         raise ConfigError(f"{path}: {e}") from None
 
 
 def load_settings(path=None) -> Settings:
     path = DEFAULT_PROCESSING if path is None else path
+    data = _read_yaml(path)
     try:
-        return from_dict(Settings, _read_yaml(path))
+        return from_dict(Settings, data)
     except ConfigError as e:
         raise ConfigError(f"{path}: {e}") from None
 
 
 def save_calibration(path, calib: Calibration, header: str = "") -> Path:
+    """Write ``calib`` as YAML to ``path`` (atomically, the previous file kept:
+    :func:`replace_file`)."""
+    text = yaml.safe_dump(to_dict(calib), sort_keys=False, default_flow_style=None)
+    if header:
+        text = "".join(f"# {line}\n" for line in header.splitlines()) + text
+    return replace_file(path, text)
+
+
+#: suffix of the copy of a calibration file kept when it is replaced
+BACKUP_SUFFIX = ".bak"
+
+
+def replace_file(path, text: str) -> Path:
+    """Replace ``path`` with ``text`` atomically: written to a temporary file in the same
+    directory, flushed to disk, then renamed over ``path``, so a reader sees the old file or
+    the new one, never a part. An existing file is kept as ``path`` + :data:`BACKUP_SUFFIX`
+    (the one before the last write; an older backup is replaced). Returns the path."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    text = yaml.safe_dump(to_dict(calib), sort_keys=False, default_flow_style=None)
-    with open(path, "w") as fh:
-        if header:
-            fh.write("".join(f"# {line}\n" for line in header.splitlines()))
-        fh.write(text)
+    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=str(path.parent))
+    try:
+        with os.fdopen(fd, "w") as fh:
+            fh.write(text)
+            fh.flush()
+            os.fsync(fh.fileno())
+        if path.is_file():
+            backup = path.with_name(path.name + BACKUP_SUFFIX)
+            shutil.copy2(path, backup)
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
+    _fsync_dir(path.parent)
     return path
+
+
+def _fsync_dir(directory: Path) -> None:
+    """Flush a directory's entries (the rename) to disk where the platform allows it."""
+    with contextlib.suppress(OSError):
+        fd = os.open(directory, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)

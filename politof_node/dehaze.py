@@ -3,6 +3,13 @@
 Here the images are the ambient-subtracted offsets: with polarized active illumination the
 backscatter keeps the source polarization, so the parallel offset is the "worst" state
 ``I_w`` (most airlight) and the cross offset the "best" ``I_b``.
+
+Where the estimated transmission ``t = 1 - A/A_inf`` nears zero (pixels that see little but
+the medium: the seed paper's sky, which it leaves undehazed, footnote 3), ``R = T/t`` divides
+noise by almost nothing. The transmission is therefore bounded from below by ``t_min``
+(:data:`T_MIN`, as the dark-channel prior's ``t0`` of He et al., CVPR 2009) and the pixels
+where the bound acted are returned as ``bounded``; the optical depth ``beta*z = -ln t`` is
+left unbounded (NaN where ``t <= 0``), since the range map is scaled from it.
 """
 from __future__ import annotations
 
@@ -11,12 +18,17 @@ from typing import Optional
 
 import numpy as np
 
+#: lower bound of the estimated transmission exp(-beta z) the radiance is divided by
+T_MIN = 0.1
+
 
 @dataclass
 class DehazeResult:
     """``radiance`` R (H, W) float32 dehazed intensity [DN]; ``beta_z`` (H, W) float32 optical
     depth -ln(1 - A/A_inf) (range up to the scattering coefficient); ``airlight`` A [DN];
-    ``P`` and ``A_inf`` as used; ``medium_mask`` the pixels they were estimated from (or None).
+    ``P`` and ``A_inf`` as used; ``medium_mask`` the pixels they were estimated from (or None);
+    ``bounded`` (H, W) bool, where the transmission was below ``t_min`` and ``radiance`` is
+    ``T/t_min`` (an underestimate there); ``t_min`` as used.
     """
 
     radiance: np.ndarray
@@ -25,6 +37,8 @@ class DehazeResult:
     P: float
     A_inf: float
     medium_mask: Optional[np.ndarray]
+    bounded: np.ndarray
+    t_min: float
 
 
 def estimate_airlight_parameters(I_w, I_b, medium_mask=None, top_fraction: float = 0.01):
@@ -56,8 +70,9 @@ def estimate_airlight_parameters(I_w, I_b, medium_mask=None, top_fraction: float
 
 
 def dehaze(I_w, I_b, P: Optional[float] = None, A_inf: Optional[float] = None,
-           medium_mask=None) -> DehazeResult:
-    """Dehazed intensity and beta*z map from worst/best polarization images (H, W) [DN]."""
+           medium_mask=None, t_min: float = T_MIN) -> DehazeResult:
+    """Dehazed intensity and beta*z map from worst/best polarization images (H, W) [DN];
+    the transmission is bounded below by ``t_min`` in (0, 1) (module docstring)."""
     mask = None
     if P is None or A_inf is None:
         P_e, A_e, mask = estimate_airlight_parameters(I_w, I_b, medium_mask)
@@ -67,6 +82,8 @@ def dehaze(I_w, I_b, P: Optional[float] = None, A_inf: Optional[float] = None,
         raise ValueError(f"P: degree of polarization must be in (0, 1], got {P}")
     if not A_inf > 0:
         raise ValueError(f"A_inf: must be > 0, got {A_inf}")
+    if not 0 < t_min < 1:
+        raise ValueError(f"t_min: the transmission bound must be in (0, 1), got {t_min}")
     I_w = np.asarray(I_w, np.float32)
     I_b = np.asarray(I_b, np.float32)
     A = (I_w - I_b) / np.float32(P)
@@ -74,8 +91,9 @@ def dehaze(I_w, I_b, P: Optional[float] = None, A_inf: Optional[float] = None,
     T = I - A
     with np.errstate(divide="ignore", invalid="ignore"):
         t = 1.0 - A / np.float32(A_inf)               # estimated transmission exp(-beta z)
-        R = np.where(t > 0, T / t, np.nan)
+        bounded = ~(t >= t_min)
+        R = T / np.maximum(t, np.float32(t_min))
         bz = np.where(t > 0, -np.log(t), np.nan)
     return DehazeResult(radiance=R.astype(np.float32), beta_z=bz.astype(np.float32),
                         airlight=A.astype(np.float32), P=float(P), A_inf=float(A_inf),
-                        medium_mask=mask)
+                        medium_mask=mask, bounded=bounded, t_min=float(t_min))

@@ -57,7 +57,7 @@ def test_malformed_captures_are_refused_by_name(tmp_path, cap, change, message):
 def test_unreadable_and_missing_files(tmp_path):
     p = tmp_path / "junk.npz"
     p.write_bytes(b"not a zip file")
-    with pytest.raises(CaptureError, match="not a readable"):
+    with pytest.raises(CaptureError, match="not a capture"):
         load_capture(p)
     with pytest.raises(CaptureError, match="no such file"):
         load_capture(tmp_path / "absent.npz")

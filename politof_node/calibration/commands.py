@@ -13,8 +13,11 @@ captures (docs/CALIBRATION.md has the procedures, the captures each needs and th
 Each procedure reads the calibration the captures are interpreted with from ``--out`` when
 it exists (else ``--config``, default config/calibration.yaml), changes only its own keys,
 keeps every other line and comment, and prints what it measured with its uncertainty. A
-procedure that cannot determine its constant from the captures says why and writes
-nothing (exit status 2). ``--dry-run`` measures and prints without writing.
+procedure that cannot determine its constant from the captures, or doubts its own fit (k0
+from a capture through fog), says why on stderr and writes nothing (exit status 2);
+``--force`` writes a doubted fit. Warnings go to stderr. ``--dry-run`` measures and prints
+without writing. The calibration file is replaced atomically, the previous one kept as
+``<name>.bak``.
 """
 from __future__ import annotations
 
@@ -24,7 +27,7 @@ from typing import List, Optional
 
 from ..capture import CaptureError, load_capture
 from ..config import ConfigError
-from .common import Result, load_base, update_calibration_file
+from .common import CalibrationError, Result, load_base, update_calibration_file
 
 
 def _floats(text: str) -> List[float]:
@@ -41,9 +44,20 @@ def _captures(paths) -> list:
     return [load_capture(p) for p in _capture_files(paths)]
 
 
+def _report(result: Result) -> None:
+    """What was measured on stdout, the warnings on stderr."""
+    print(result.report(warnings=False))
+    for line in result.warning_lines():
+        print(line, file=sys.stderr)
+
+
 def _finish(a, result: Result) -> int:
-    """Print the result and write its keys into ``--out`` (unless ``--dry-run``)."""
-    print(result.report())
+    """Print the result (warnings on stderr) and write its keys into ``--out`` (unless
+    ``--dry-run``, or the procedure doubts its fit and ``--force`` is not given)."""
+    if result.doubts and not a.force:
+        raise CalibrationError(result.procedure, f"{'; '.join(result.doubts)}: {a.out} not "
+                                                 "written (--force writes it anyway)")
+    _report(result)
     if a.dry_run:
         print(f"dry run: {a.out} not written")
         return 0
@@ -70,7 +84,7 @@ def cmd_intrinsics(a) -> int:
     board = Board(a.board, a.squares, a.square, a.marker, a.dictionary)
     calib = load_base(None, a.config)
     r = calibrate_intrinsics(caps, calib, board, fix_k3=not a.free_k3)
-    print(r.report())
+    _report(r)
     if a.dry_run:
         print(f"dry run: {a.out} not written")
         return 0
@@ -144,7 +158,6 @@ def _capture_files(paths) -> List[Path]:
 
 def cmd_robust(a) -> int:
     from ..config import load_settings
-    from .common import CalibrationError
     from .robust import PROCEDURE, calibrate_robust, load_reference, realistic_set_reference
     if len(a.k0_range) != 2 or not a.k0_range[0] < a.k0_range[1]:
         raise CalibrationError(PROCEDURE, f"--k0-range: two values LO,HI with LO < HI, got "
@@ -188,6 +201,8 @@ def add_commands(sub) -> None:
                        help="calibration the captures are read with when --out does not exist "
                             "(default config/calibration.yaml)")
         q.add_argument("--dry-run", action="store_true", help="measure and print, write nothing")
+        q.add_argument("--force", action="store_true",
+                       help="write a fit the procedure doubts (e.g. k0 through fog)")
 
     def flat(q):
         q.add_argument("--distances", type=_floats, default=None,
@@ -307,6 +322,6 @@ def main(argv: Optional[List[str]] = None) -> int:
     args = ap.parse_args(["calibrate"] + list(sys.argv[1:] if argv is None else argv))
     try:
         return int(args.fn(args) or 0)
-    except (CaptureError, ConfigError, ValueError, DeviceError) as e:
+    except (CaptureError, ConfigError, ValueError, DeviceError, OSError) as e:
         print(f"politof calibrate: error: {type(e).__name__}: {e}", file=sys.stderr)
         return 2

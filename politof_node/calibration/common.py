@@ -9,9 +9,7 @@ changes only that procedure's keys and keeps every other line (and comment) of t
 from __future__ import annotations
 
 import math
-import os
 import re
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Dict, List, Optional, Sequence
@@ -20,7 +18,8 @@ import numpy as np
 import yaml
 
 from ..capture import Capture, angle_kind
-from ..config import DEFAULT_CALIBRATION, Calibration, ConfigError, from_dict, load_calibration
+from ..config import (DEFAULT_CALIBRATION, Calibration, ConfigError, from_dict, load_calibration,
+                      replace_file)
 from ..phasor import phasor_parts, polarizer_pair
 
 
@@ -63,18 +62,27 @@ class Measured:
 @dataclass
 class Result:
     """Outcome of one procedure: ``updates`` (calibration key -> value, what gets written),
-    ``measured`` (what is printed), ``warnings``, and ``details`` for tests and tools."""
+    ``measured`` (what is printed), ``warnings``, ``doubts`` (why the procedure itself does
+    not trust the fit: the commands then write nothing unless forced) and ``details`` for
+    tests and tools."""
 
     procedure: str
     updates: Dict[str, object]
     measured: List[Measured] = field(default_factory=list)
     warnings: List[str] = field(default_factory=list)
     details: Dict[str, object] = field(default_factory=dict)
+    doubts: List[str] = field(default_factory=list)
 
-    def report(self) -> str:
+    def report(self, warnings: bool = True) -> str:
+        """The measured values, and the warnings and doubts unless ``warnings`` is False."""
         lines = [f"{self.procedure}:"] + [m.line() for m in self.measured]
-        lines += [f"  warning: {w}" for w in self.warnings]
+        if warnings:
+            lines += self.warning_lines()
         return "\n".join(lines)
+
+    def warning_lines(self) -> List[str]:
+        return ([f"  warning: {w}" for w in self.warnings]
+                + [f"  doubtful: {d}" for d in self.doubts])
 
     def apply(self, calib: Calibration) -> Calibration:
         """``calib`` with this result's keys replaced (validated)."""
@@ -308,8 +316,9 @@ def update_calibration_file(out_path, updates: Dict[str, object], config_path=No
     """Write ``updates`` into the calibration YAML at ``out_path`` and return what it now
     holds. An existing file is edited in place (other keys and comments kept); a new one
     starts as a copy of ``config_path`` (default config/calibration.yaml). The new text is
-    validated with :func:`load_calibration` before it replaces the file (atomically), so an
-    invalid result writes nothing."""
+    validated with :func:`load_calibration` before it replaces the file atomically (the previous
+    file kept as ``<name>.bak``, :func:`politof_node.config.replace_file`), so an invalid
+    result writes nothing."""
     out = Path(out_path)
     src = out if out.exists() else Path(config_path or DEFAULT_CALIBRATION)
     try:
@@ -322,16 +331,5 @@ def update_calibration_file(out_path, updates: Dict[str, object], config_path=No
         calib = from_dict(Calibration, data)
     except (yaml.YAMLError, ConfigError) as e:
         raise CalibrationError(procedure, f"the updated calibration would not load: {e}") from None
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=out.name + ".", suffix=".tmp", dir=str(out.parent))
-    try:
-        with os.fdopen(fd, "w") as fh:
-            fh.write(new_text)
-        os.replace(tmp, out)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
+    replace_file(out, new_text)
     return calib

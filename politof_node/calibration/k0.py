@@ -88,10 +88,10 @@ def calibrate_k0(captures: Sequence[Capture], calib: Calibration, min_snr: float
         raise CalibrationError(PROCEDURE, "no captures given")
     vals, per_cap = [], []
     n_sat = n_dark = n_tot = 0
-    warnings = []
+    doubts = []
     for i, cap in enumerate(captures):
         if float(cap.meta.get("sigma_t", 0.0) or 0.0) > 0:
-            warnings.append(f"capture {i} was taken through fog (sigma_t "
+            doubts.append(f"capture {i} was taken through fog (sigma_t "
                             f"{cap.meta['sigma_t']} /m): backscatter lowers |z|/s")
         k, cnt = per_pixel_k0(cap, calib, min_snr)
         n_sat += cnt["saturated"]
@@ -120,5 +120,5 @@ def calibrate_k0(captures: Sequence[Capture], calib: Calibration, min_snr: float
     measured = [Measured("k0", k0, "", sigma, note)]
     if len(per_cap) > 1:
         measured.append(Measured("k0 per capture", [round(x, 4) for x in per_cap]))
-    return Result(PROCEDURE, {"k0": round(k0, 4)}, measured, warnings,
-                  {"k0": k0, "sigma": sigma, "per_capture": per_cap, "pixels": n})
+    return Result(PROCEDURE, {"k0": round(k0, 4)}, measured, [],
+                  {"k0": k0, "sigma": sigma, "per_capture": per_cap, "pixels": n}, doubts)

@@ -17,6 +17,8 @@ import numpy as np
 
 DEFAULT_STAGE_URL = "sim://stage?world=cli&time_scale=20"
 DEFAULT_SENSOR_URL = "sim://sensor?world=cli&scene=0&fog=thick"
+#: largest |angle| [deg] ``politof stage move`` takes (one turn either way; finite)
+MAX_STAGE_MOVE_DEG = 360.0
 
 
 def _floats(text: str) -> List[float]:
@@ -59,18 +61,21 @@ def cmd_devices(a) -> int:
 
 
 def cmd_stage(a) -> int:
-    from .stage import open_stage
+    from .stage import check_move_angle, open_stage
+    angle = None
+    if a.action == "move":
+        if a.angle is None:
+            raise ValueError("stage move: give the angle in degrees")
+        angle = check_move_angle(a.angle, MAX_STAGE_MOVE_DEG)
     with open_stage(a.stage) as st:
         info = st.info
         print(f"{info.model} serial {info.serial}, firmware {info.firmware}")
         if a.action == "home":
             st.home()
         elif a.action == "move":
-            if a.angle is None:
-                raise ValueError("stage move: give the angle in degrees")
             if not st.status().homed:
                 st.home()
-            measured = st.move_to(a.angle)
+            measured = st.move_to(angle)
             print(f"moved to {measured:.3f} deg")
         s = st.status()
         print(f"position {s.position_deg:.3f} deg, homed {s.homed}, moving {s.moving}, "
@@ -138,7 +143,8 @@ def add_commands(sub) -> None:
 
     p = sub.add_parser("stage", help="home, move or query the polarizer rotation stage")
     p.add_argument("action", choices=["status", "home", "move"])
-    p.add_argument("angle", nargs="?", type=float, help="stage angle [deg] for move")
+    p.add_argument("angle", nargs="?",
+                   help=f"stage angle [deg] for move, within +-{MAX_STAGE_MOVE_DEG:g}")
     p.add_argument("--stage", default=DEFAULT_STAGE_URL, help="stage URL (sim://, serial://)")
     p.set_defaults(fn=cmd_stage)
 

@@ -68,6 +68,9 @@ BAUDRATE = 115200
 MAX_HOME_VELOCITY_DEG_S = 5.0  #: upper bound QMI's K10CR1 driver enforces for homing
 #: the i32 counter overflows at 2**31 / 136533.33 = 15728 deg (43.7 turns)
 COUNTER_OVERFLOW_DEG = apt.I32_MAX / apt.COUNTS_PER_DEG
+#: largest |angle| [deg] :meth:`K10CR1.move_to` takes: two turns, room for a polarizer angle
+#: within one turn plus a stage zero within another; beyond it (or not finite) is a mistake
+MAX_MOVE_DEG = 720.0
 
 
 class StageFault(DeviceFault):
@@ -226,6 +229,19 @@ class ReconnectReport:
 # ---------------------------------------------------------------------------------------------
 # Angles
 # ---------------------------------------------------------------------------------------------
+def check_move_angle(angle_deg, bound_deg: float) -> float:
+    """``angle_deg`` as a float if finite and within +-``bound_deg`` [deg], else
+    :class:`LimitError` naming the bound."""
+    try:
+        a = float(angle_deg)
+    except (TypeError, ValueError):
+        raise LimitError(f"angle {angle_deg!r} is not a number [deg]") from None
+    if not math.isfinite(a) or abs(a) > bound_deg:
+        raise LimitError(f"angle {angle_deg!r} deg is outside the allowed "
+                         f"[-{bound_deg:g}, {bound_deg:g}] deg")
+    return a
+
+
 def normalize_deg(angle_deg: float) -> float:
     """Angle [deg] in [0, 360)."""
     a = float(angle_deg) % 360.0
@@ -836,7 +852,9 @@ class K10CR1:
         "decreasing").  ``wait=False`` returns the normalised target at once; finish with
         :meth:`wait_move`.  Before homing the move is refused (StageNotHomed) unless
         ``require_homed`` is False, in which case angles are relative to the power-on
-        position."""
+        position.  A target beyond :data:`MAX_MOVE_DEG` or not finite is refused
+        (:class:`LimitError`) before anything is sent."""
+        check_move_angle(angle_deg, MAX_MOVE_DEG)
         self._check_usable()
         self._raise_pending_fault()
         st = self.status()

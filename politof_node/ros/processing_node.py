@@ -244,12 +244,15 @@ class ProcessingNode:
     # -- callback: classify and hand over, nothing else ---------------------------------------
     def _on_taps(self, msg) -> None:
         import rospy
-        from .taps import classify
+        from .taps import classify, polarizer_angle
         self.rate_in.tick()
         self.latency_in.add((rospy.Time.now() - msg.header.stamp).to_sec())
         kind = classify(msg, self.cfg.angle_tolerance_deg)
         if kind is None:
             self.malformed.inc("unknown_angle")
+            self.last_error = (f"unknown_angle: polarizer angle {polarizer_angle(msg)} deg is "
+                               f"neither parallel (0) nor cross (90) within "
+                               f"{self.cfg.angle_tolerance_deg} deg")
             return
         self.slots.put(kind, (msg, rospy.get_time()))
 
