@@ -329,6 +329,76 @@ ANGLE_CASES = [
 CASES = CAPTURE_CASES + YAML_CASES + URL_CASES + ANGLE_CASES
 
 
+#: runs each case's argv in its own process, forked from one that has imported the command
+#: line once (each child is a fresh process as far as the case can tell: its own stdout,
+#: stderr, working directory and exit status; an exception it does not handle prints its
+#: traceback and exits 1, as the interpreter does)
+FORK_RUNNER = r"""
+import json, os, sys, traceback
+from politof_node import cli
+from politof_node.calibration import commands as calibration_commands
+cli.build_parser()
+calibrate_in_cli = %(calibrate_in_cli)r
+results = []
+for job in json.loads(sys.stdin.read()):
+    sys.stdout.flush()
+    sys.stderr.flush()
+    pid = os.fork()
+    if pid == 0:
+        os.chdir(job["cwd"])
+        for fd, name in ((1, "stdout"), (2, "stderr")):
+            f = os.open(job[name], os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+            os.dup2(f, fd)
+            os.close(f)
+        argv = job["argv"]
+        try:
+            if argv[0] == "calibrate" and not calibrate_in_cli:
+                code = calibration_commands.main(argv[1:])
+            else:
+                code = cli.main(argv)
+        except SystemExit as e:
+            code = e.code if isinstance(e.code, int) else (0 if e.code is None else 1)
+        except BaseException:
+            traceback.print_exc()
+            code = 1
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(int(code or 0))
+    _, status = os.waitpid(pid, 0)
+    results.append(os.waitstatus_to_exitcode(status))
+print(json.dumps(results))
+"""
+
+
+@pytest.fixture(scope="module")
+def corpus(tmp_path_factory, shared):
+    """Every case built in its own directory and run; name -> (argv, exit status, stdout,
+    stderr, tree before, tree after, calibration text before and after)."""
+    jobs, dirs = [], []
+    logs = tmp_path_factory.mktemp("logs")
+    for name, build in CASES:
+        d = tmp_path_factory.mktemp(name)
+        argv = [str(a) for a in build(d, shared)]
+        cal = d / "calibration.yaml"
+        dirs.append((name, d, argv, tree(d), cal.read_text() if cal.exists() else None))
+        jobs.append({"argv": argv, "cwd": str(d), "stdout": str(logs / f"{name}.out"),
+                     "stderr": str(logs / f"{name}.err")})
+    e = dict(os.environ)
+    e["PYTHONPATH"] = os.pathsep.join([str(ROOT)] + [p for p in [e.get("PYTHONPATH")] if p])
+    code = FORK_RUNNER % {"calibrate_in_cli": CALIBRATE[1] == "politof_node.cli"}
+    r = subprocess.run([sys.executable, "-c", code], input=json.dumps(jobs), text=True,
+                       capture_output=True, env=e, cwd=str(ROOT), timeout=900)
+    assert r.returncode == 0, r.stderr[-3000:]
+    statuses = json.loads(r.stdout.splitlines()[-1])
+    out = {}
+    for (name, d, argv, before, cal_text), job, status in zip(dirs, jobs, statuses):
+        cal = d / "calibration.yaml"
+        out[name] = dict(argv=argv, status=status, stdout=Path(job["stdout"]).read_text(),
+                         stderr=Path(job["stderr"]).read_text(), before=before, after=tree(d),
+                         cal_before=cal_text, cal_after=cal.read_text() if cal.exists() else None)
+    return out
+
+
 def test_the_corpus_has_at_least_40_bad_inputs():
     names = [n for n, _ in CASES]
     assert len(set(names)) == len(names)
@@ -337,21 +407,25 @@ def test_the_corpus_has_at_least_40_bad_inputs():
     assert {"capture", "k0", "cal", "settings", "url", "angle"} <= kinds
 
 
-@pytest.mark.parametrize("name,build", CASES, ids=[n for n, _ in CASES])
-def test_bad_input_gives_one_line_and_writes_nothing(tmp_path, shared, name, build):
-    argv = [str(a) for a in build(tmp_path, shared)]
-    before = tree(tmp_path)
-    cal = tmp_path / "calibration.yaml"
-    cal_text = cal.read_text() if cal.exists() else None
-    r = run(argv, tmp_path)
-    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
-    assert r.returncode != 0, (argv, r.stdout, r.stderr)
-    assert "Traceback" not in r.stdout + r.stderr, r.stderr
-    assert len(lines) == 1, (argv, r.stderr)
+@pytest.mark.parametrize("name", [n for n, _ in CASES])
+def test_bad_input_gives_one_line_and_writes_nothing(corpus, name):
+    r = corpus[name]
+    lines = [ln for ln in r["stderr"].splitlines() if ln.strip()]
+    assert r["status"] != 0, r
+    assert "Traceback" not in r["stdout"] + r["stderr"], r["stderr"]
+    assert len(lines) == 1, (r["argv"], r["stderr"])
     assert "error" in lines[0], lines[0]
-    assert tree(tmp_path) == before, argv
-    if cal_text is not None:
-        assert cal.read_text() == cal_text
+    assert r["after"] == r["before"], r["argv"]
+    assert r["cal_after"] == r["cal_before"]
+
+
+def test_the_corpus_runs_the_real_command_line(tmp_path, shared):
+    """Two cases through ``python -m politof_node.cli`` itself give what the runner gave."""
+    for name, build in (CASES[0], ANGLE_CASES[0]):
+        argv = [str(a) for a in build(tmp_path, shared)]
+        r = run(argv, tmp_path)
+        lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+        assert r.returncode == 2 and len(lines) == 1 and "Traceback" not in r.stderr, r.stderr
 
 
 # ------------------------------------------------------------------------------------------

@@ -90,7 +90,9 @@ def cmd_capture(a) -> int:
     from .mlx75027 import SensorConfig
     from .sensor import open_sensor
     from .sequencer import CaptureSequencer, SequencerConfig, to_capture_file
-    from .stage import open_stage
+    from .stage import check_move_angle, open_stage
+    for angle in a.angles:
+        check_move_angle(angle, MAX_STAGE_MOVE_DEG)
     cal = load_calibration(a.config)
     freqs = a.fmod
     seq_cfg = SequencerConfig(mode="list", angles_deg=a.angles, settle_s=a.settle,
@@ -150,7 +152,8 @@ def add_commands(sub) -> None:
 
     p = sub.add_parser("capture", help="capture taps + ambient at polarizer angles into a file")
     p.add_argument("--angles", type=_floats, default=[90.0, 0.0],
-                   help="polarizer angles relative to the source polarizer [deg]")
+                   help="polarizer angles relative to the source polarizer [deg], within "
+                        f"+-{MAX_STAGE_MOVE_DEG:g}")
     p.add_argument("--out", required=True)
     p.add_argument("--stage", default=DEFAULT_STAGE_URL)
     p.add_argument("--sensor", default=DEFAULT_SENSOR_URL)

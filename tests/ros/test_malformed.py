@@ -88,3 +88,27 @@ def test_malformed_messages_are_counted_and_survived(master):
         assert np.isfinite(image_array(depth.msgs[-1])).mean() > 0.5
     diag.close()
     depth.close()
+
+
+def test_unknown_angle_is_named_in_the_last_field(master):
+    """The diagnostics' "last" field names an unknown_angle message, as it names every other
+    malformed message (that one is refused in the subscriber callback, before decoding)."""
+    world = World.from_params(scene=0, fog="thick", width=32, height=24, seed=1)
+    ns = "malformed_last"
+    diag = Collector("/diagnostics", DiagnosticArray, keep=200,
+                     predicate=lambda m: any(f"{ns}/processing" in s.name for s in m.status))
+    with Launch(master, "politof.launch", ns=ns, driver="false", cloud="false") as launch:
+        pub = rospy.Publisher(f"/{ns}/taps", PolarTaps, queue_size=5)
+        assert wait_connections(pub, 1, 60), launch.output()[-2000:]
+        m = capture_msgs(world.capture(), rospy.Time.now())[0]
+        m.angle_commanded_deg = m.angle_measured_deg = 45.0
+        pub.publish(m)
+
+        def counted(msg):
+            v = diagnostic_values(msg, f"{ns}/processing: malformed messages")
+            return v is not None and int(v["unknown_angle"]) >= 1
+        last = diag.wait_for(counted, timeout=20)
+        assert last is not None, launch.output()[-2000:]
+        v = diagnostic_values(last, f"{ns}/processing: malformed messages")
+        assert v["last"].startswith("unknown_angle: polarizer angle 45.0 deg"), v["last"]
+    diag.close()
