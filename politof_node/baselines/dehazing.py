@@ -81,7 +81,7 @@ def dehaze(ctx: MethodContext) -> MethodOutput:
         flags[out] |= PHASE_RANGE
     depth[flags != 0] = np.nan
     images = {"dehaze_radiance_dn": res.radiance, "dehaze_optical_depth": res.beta_z,
-              "airlight_dn": res.airlight,
+              "airlight_dn": res.airlight, "dehaze_bounded": res.bounded,
               "dehaze_beta_per_m": np.full(g.shape, np.nan if beta is None else beta, np.float32)}
     if res.medium_mask is not None:
         images["medium_only"] = res.medium_mask

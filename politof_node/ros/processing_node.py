@@ -81,7 +81,8 @@ frame id):
   ``backscatter/phase`` (32FC1)          its phase psi [rad]
   ``flags/image`` (mono8)                pixel flags (politof_node.estimator constants)
   ``dehazed/image`` (32FC1)              instant-dehazing intensity of each pair [DN]
-                                         (seed 001), header of the pair's cross frame
+                                         (seed 001), header of the pair's cross frame; the
+                                         transmission bounded below by dehaze.T_MIN (0.1)
   ``scattering_state`` (politof_node/ScatteringState, latched)  each new state
   ``/diagnostics`` (diagnostic_msgs/DiagnosticArray)  rates, input latency (stamp -> taps
                                          received) and latency (stamp -> outputs
