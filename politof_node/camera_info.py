@@ -14,7 +14,7 @@ from typing import Optional, Union
 import numpy as np
 import yaml
 
-from .config import PACKAGE_DIR
+from .config import PACKAGE_DIR, replace_file
 
 DEFAULT_CAMERA_INFO = PACKAGE_DIR / "config" / "camera_info.yaml"
 
@@ -118,11 +118,10 @@ def camera_info_yaml(K, dist, width: int, height: int, camera_name: str = "polit
 
 def save_camera_info(path, K, dist, width: int, height: int, camera_name: str = "politof",
                      header: str = "") -> Path:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path, "w") as fh:
-        if header:
-            fh.write("".join(f"# {line}\n" for line in header.splitlines()))
-        yaml.safe_dump(camera_info_yaml(K, dist, width, height, camera_name), fh,
-                       sort_keys=False, default_flow_style=None)
-    return path
+    """Write a camera_info YAML (atomically, the previous file kept:
+    :func:`politof_node.config.replace_file`)."""
+    text = yaml.safe_dump(camera_info_yaml(K, dist, width, height, camera_name),
+                          sort_keys=False, default_flow_style=None)
+    if header:
+        text = "".join(f"# {line}\n" for line in header.splitlines()) + text
+    return replace_file(path, text)

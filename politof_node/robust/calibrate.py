@@ -31,7 +31,7 @@ from typing import Callable, List, Sequence, Tuple
 import numpy as np
 import yaml
 
-from ..config import Calibration, Settings
+from ..config import Calibration, Settings, replace_file
 
 
 @dataclass
@@ -113,11 +113,9 @@ class RobustCalibration:
                    captures=list(d.get("captures", [])))
 
     def save(self, path) -> Path:
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text("# robust estimator calibration (politof_node.robust.calibrate)\n"
-                        + yaml.safe_dump(self.to_dict(), sort_keys=False))
-        return path
+        """Write as YAML (atomically, the previous file kept: config.replace_file)."""
+        return replace_file(path, "# robust estimator calibration (politof_node.robust.calibrate)\n"
+                            + yaml.safe_dump(self.to_dict(), sort_keys=False))
 
     @classmethod
     def load(cls, path) -> "RobustCalibration":
