@@ -528,6 +528,20 @@ def test_k0_through_fog_is_refused_and_nothing_written(tmp_path, shared):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["calibration.yaml"]
 
 
+def test_k0_doubts_fog_from_the_frames_alone(shared):
+    """A capture through fog whose metadata does not say so (a real one) is doubted from its
+    frames: parallel and cross give different |z|/s; a fog-free one is not."""
+    import dataclasses
+    from politof_node.calibration.k0 import calibrate_k0
+    from politof_node.sim import simulate
+    fog = dataclasses.replace(shared["cap"], meta={})
+    r = calibrate_k0([fog], load_calibration())
+    assert len(r.doubts) == 1 and "scattered light" in r.doubts[0], r.doubts
+    clear = simulate(scene=0, fog="none", width=64, height=48, seed=1)
+    r = calibrate_k0([clear], load_calibration())
+    assert r.doubts == [] and abs(r.details["k0"] - 0.71) < 0.003
+
+
 def test_k0_forced_writes_keeps_the_previous_file_and_warns_on_stderr(tmp_path, shared):
     out = tmp_path / "calibration.yaml"
     shutil.copy(DEFAULT_CALIBRATION, out)

@@ -11,6 +11,13 @@ What makes the ratio wrong is excluded or corrected per pixel:
   fitted against the tap level (shot + read noise), and removed from |z|^2; pixels whose
   amplitude is below ``min_snr`` times the tap noise are left out altogether.
 
+The procedure doubts its fit (and the command writes nothing without ``--force``) when a
+capture was taken through fog (its metadata says so), or when the frames of one capture
+disagree: without scattering ``|z|/s`` is the same behind every polarizer angle (the polarizer
+scales the target's light, not its waveform), while backscatter, which keeps the source's
+polarization and arrives with another phase, changes it differently in each (simulated thin
+fog: 0.70 cross, 0.61 parallel; no fog: equal to 1e-4).
+
 k0 is the median over the remaining pixels of every frame of every capture; its uncertainty
 combines the median's standard error with the spread between captures (a sensor whose
 correlation waveform has harmonics makes |z|/s depend a little on the phase: several target
@@ -28,6 +35,10 @@ from ..phasor import phasor_parts
 from .common import CalibrationError, Measured, Result, median_se, robust_sigma, single_frequency
 
 PROCEDURE = "k0"
+#: largest relative spread of the per-frame k0 medians within one capture without doubt
+FRAME_TOLERANCE = 0.03
+#: fewest usable pixels a frame needs to take part in that comparison
+_FRAME_MIN_PIXELS = 50
 
 
 def _noise_model(cap: Capture, raw_mean, usable, order):
@@ -77,6 +88,23 @@ def per_pixel_k0(cap: Capture, calib: Calibration, min_snr: float = 20.0):
                "total": int(s.size), "noise_dn2": (a0, a1)}
 
 
+def _frames_disagree(i: int, cap: Capture, k) -> str:
+    """Why capture ``i``'s frames (per-pixel k0 ``k`` (A, H, W)) disagree, or ''."""
+    med = {}
+    for a, frame in zip(np.atleast_1d(cap.angles_deg), k):
+        v = frame[np.isfinite(frame)]
+        if v.size >= _FRAME_MIN_PIXELS:
+            med[float(a)] = float(np.median(v))
+    if len(med) < 2:
+        return ""
+    lo, hi = min(med.values()), max(med.values())
+    if hi - lo <= FRAME_TOLERANCE * hi:
+        return ""
+    per = ", ".join(f"{v:.3f} at {a:g} deg" for a, v in med.items())
+    return (f"capture {i}: its frames give k0 {per} (more than {100 * FRAME_TOLERANCE:g} % "
+            "apart): scattered light (fog, smoke) in the capture")
+
+
 def calibrate_k0(captures: Sequence[Capture], calib: Calibration, min_snr: float = 20.0,
                  min_pixels: int = 200) -> Result:
     """k0 from captures of a reference target in the dark (module docstring).
@@ -94,6 +122,9 @@ def calibrate_k0(captures: Sequence[Capture], calib: Calibration, min_snr: float
             doubts.append(f"capture {i} was taken through fog (sigma_t "
                             f"{cap.meta['sigma_t']} /m): backscatter lowers |z|/s")
         k, cnt = per_pixel_k0(cap, calib, min_snr)
+        doubt = _frames_disagree(i, cap, k)
+        if doubt:
+            doubts.append(doubt)
         n_sat += cnt["saturated"]
         n_dark += cnt["dark"]
         n_tot += cnt["total"]
