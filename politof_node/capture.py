@@ -360,13 +360,18 @@ def _open_zip(path: Path) -> zipfile.ZipFile:
         raise CaptureError(f"{path}: not a capture (.npz zip archive of arrays): {e}") from None
 
 
-def _read_capture(zf: zipfile.ZipFile, max_member_bytes: int, max_capture_bytes: int) -> Capture:
+def _members(zf: zipfile.ZipFile) -> dict:
+    """The capture's members (key -> ZipInfo) the loader reads."""
     infos = {i.filename[:-4]: i for i in zf.infolist() if i.filename.endswith(".npy")}
     missing = [k for k in REQUIRED_KEYS if k not in infos]
     if missing:
         _fail(f"missing key(s) {', '.join(missing)}")
-    wanted = [k for k in REQUIRED_KEYS + ("dist", "depth_gt", "meta_json") if k in infos]
-    heads = {k: read_member_header(zf, infos[k]) for k in wanted}
+    return {k: infos[k] for k in REQUIRED_KEYS + ("dist", "depth_gt", "meta_json") if k in infos}
+
+
+def _checked_headers(zf: zipfile.ZipFile, infos: dict, max_member_bytes: int,
+                     max_capture_bytes: int) -> dict:
+    heads = {k: read_member_header(zf, info) for k, info in infos.items()}
     for k, h in heads.items():
         _check_header(k, h, max_member_bytes)
     total = sum(h.nbytes for h in heads.values())
@@ -374,7 +379,13 @@ def _read_capture(zf: zipfile.ZipFile, max_member_bytes: int, max_capture_bytes:
         _fail(f"the members declare {total / 2 ** 20:.6g} MiB together, beyond the "
               f"{max_capture_bytes / 2 ** 20:.0f} MiB limit of a capture")
     _check_shapes(heads)
-    arr = {k: _read_member(zf, infos[k]) for k in wanted}
+    return heads
+
+
+def _read_capture(zf: zipfile.ZipFile, max_member_bytes: int, max_capture_bytes: int) -> Capture:
+    infos = _members(zf)
+    _checked_headers(zf, infos, max_member_bytes, max_capture_bytes)
+    arr = {k: _read_member(zf, info) for k, info in infos.items()}
     meta = {}
     if "meta_json" in arr:
         try:
@@ -403,5 +414,19 @@ def load_capture(path, max_member_bytes: Optional[int] = None,
     with _open_zip(path) as zf:
         try:
             return _read_capture(zf, *limits)
+        except CaptureError as e:
+            raise CaptureError(f"{path}: {e}") from None
+
+
+def inspect_capture(path, max_member_bytes: Optional[int] = None,
+                    max_capture_bytes: Optional[int] = None) -> dict:
+    """The checks :func:`load_capture` makes before reading any data (zip archive, required
+    members, headers, sizes, dtypes, shapes), without reading it: key -> :class:`MemberHeader`.
+    For commands that check every input before they write anything."""
+    path = Path(path)
+    limits = _limits(max_member_bytes, max_capture_bytes)
+    with _open_zip(path) as zf:
+        try:
+            return _checked_headers(zf, _members(zf), *limits)
         except CaptureError as e:
             raise CaptureError(f"{path}: {e}") from None

@@ -24,7 +24,7 @@ from typing import List, Optional
 
 import numpy as np
 
-from .capture import CaptureError, load_capture, save_capture
+from .capture import CaptureError, inspect_capture, load_capture, save_capture
 from .config import ConfigError, load_calibration, load_settings
 
 DEFAULT_FOGS = ("thin", "medium", "thick")
@@ -183,11 +183,14 @@ def cmd_evaluate(a) -> int:
                            plot_error_vs_density, summarize, write_results)
     cal = load_calibration(a.config)
     st = load_settings(a.settings)
+    files = _capture_paths(a.captures)
+    for p in files:                  # every file's headers before anything is written
+        inspect_capture(p)
     out = Path(a.out)
     fig_dir = out / "figures"
     fig_dir.mkdir(parents=True, exist_ok=True)
     rows = []
-    for p in _progress(_capture_paths(a.captures), desc="evaluate", unit="capture"):
+    for p in _progress(files, desc="evaluate", unit="capture"):
         cap = load_capture(p)
         r, depths = evaluate_capture(cap, p.stem, a.methods, cal, st, keep_depth=True,
                                      region=a.region)

@@ -242,6 +242,8 @@ CAPTURE_CASES = [
         npz_with(t / "src.npz", s["cap"]), t / "crc.npz"))),
     ("capture-garbage-header", lambda t, s: _process(npz_with(
         t / "gh.npz", s["cap"], raw={"taps": b"\x93NUMPY\x01\x00\xff\x00{garbage"}))),
+    ("capture-evaluate-one-bad-of-two", lambda t, s: ["evaluate", str(s["good"]), str(_text(t)),
+                                                      "--out", "eval"]),
     ("k0-text-file", _with_cal(lambda t, s: _k0(_text(t)))),
     ("k0-huge-declared-shape", _with_cal(lambda t, s: _k0(_huge(t, s)))),
     ("k0-zip-bomb", _with_cal(lambda t, s: _k0(s["bomb"]))),
