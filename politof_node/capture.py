@@ -296,7 +296,8 @@ def _check_header(name: str, h: MemberHeader, max_member_bytes: int) -> None:
         _fail(f"{name}: object (pickled) dtype {h.dtype} is not allowed in a capture")
     kinds = _NUMERIC_KINDS + ("U" if name == "meta_json" else "")
     if h.dtype.kind not in kinds or h.dtype.fields is not None:
-        _fail(f"{name}: dtype {h.dtype} is not a numeric array dtype")
+        _fail(f"{name}: dtype {h.dtype} is not allowed in a capture (bool, integer or float "
+              f"arrays{', or a string' if name == 'meta_json' else ''})")
     if h.nbytes > max_member_bytes or h.file_size > max_member_bytes + _HEADER_SLACK:
         size = max(h.nbytes, h.file_size)
         _fail(f"{name}: declares {size / 2 ** 20:.6g} MiB (shape {h.shape}, {h.dtype}), beyond "
@@ -343,11 +344,13 @@ def _open_zip(path: Path) -> zipfile.ZipFile:
     """The capture's zip archive; a file that is not one is named as such."""
     if path.is_dir():
         raise CaptureError(f"{path}: is a directory, not a capture file (.npz)")
+    if not path.exists():
+        raise CaptureError(f"{path}: no such file")
+    if not path.is_file():
+        raise CaptureError(f"{path}: not a regular file, not a capture (.npz)")
     try:
         with open(path, "rb") as fh:
             head = fh.read(6)
-    except FileNotFoundError:
-        raise CaptureError(f"{path}: no such file") from None
     except OSError as e:
         raise CaptureError(f"{path}: cannot be read ({e.strerror})") from None
     if not zipfile.is_zipfile(path):

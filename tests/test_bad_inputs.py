@@ -201,6 +201,7 @@ CAPTURE_CASES = [
                                                  t / "empty.npz")),
     ("capture-directory", lambda t, s: _process((t / "dir.npz").mkdir() or t / "dir.npz")),
     ("capture-missing-file", lambda t, s: _process(t / "absent.npz")),
+    ("capture-device-file", lambda t, s: _process("/dev/zero")),
     ("capture-truncated-zip", lambda t, s: _process(
         (t / "trunc.npz").write_bytes(s["good"].read_bytes()[:s["good"].stat().st_size // 2])
         and t / "trunc.npz")),
