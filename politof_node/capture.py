@@ -279,8 +279,6 @@ def read_member_header(zf: zipfile.ZipFile, info: zipfile.ZipInfo) -> MemberHead
                 shape, _, dtype = fmt.read_array_header_2_0(fh)
             else:
                 raise ValueError(f".npy format version {version} is not supported")
-    except CaptureError:
-        raise
     except Exception as e:  # bad magic, unparsable header, truncated or corrupt member
         raise CaptureError(f"{name}: not a readable .npy array ({e})") from None
     if any(int(n) < 0 for n in shape):
@@ -321,12 +319,13 @@ def _check_shapes(heads: dict) -> None:
         _fail(f"angles_deg: expected shape ({taps[-4]},) for taps of shape {taps}, got "
               f"{heads['angles_deg'].shape}")
     fm = heads["fmod_hz"].shape
+    if len(fm) > 1:
+        _fail(f"fmod_hz: must be a scalar or 1-D array, got shape {fm}")
     if len(fm) == 1 and (len(taps) != 5 or taps[0] != fm[0]):
         _fail(f"taps: expected shape (F={fm[0]}, A, 4, H, W) for fmod_hz of shape {fm}, "
               f"got {taps}")
-    if len(fm) != 1 and fm != () or (fm == () and len(taps) != 4):
-        _fail(f"fmod_hz: shape {fm} does not match taps of shape {taps} (a scalar for "
-              f"(A, 4, H, W), (F,) for (F, A, 4, H, W))")
+    if not fm and len(taps) != 4:
+        _fail(f"taps: expected shape (A, 4, H, W) for a scalar fmod_hz, got {taps}")
     if "depth_gt" in heads and heads["depth_gt"].shape != taps[-2:]:
         _fail(f"depth_gt: expected shape {taps[-2:]}, got {heads['depth_gt'].shape}")
 
