@@ -14,7 +14,7 @@ from typing import Optional, Union
 import numpy as np
 import yaml
 
-from .config import PACKAGE_DIR, replace_file
+from .config import PACKAGE_DIR
 
 DEFAULT_CAMERA_INFO = PACKAGE_DIR / "config" / "camera_info.yaml"
 
@@ -120,6 +120,7 @@ def save_camera_info(path, K, dist, width: int, height: int, camera_name: str = 
                      header: str = "") -> Path:
     """Write a camera_info YAML (atomically, the previous file kept:
     :func:`politof_node.config.replace_file`)."""
+    from .config import replace_file
     text = yaml.safe_dump(camera_info_yaml(K, dist, width, height, camera_name),
                           sort_keys=False, default_flow_style=None)
     if header:

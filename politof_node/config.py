@@ -233,46 +233,44 @@ MAX_YAML_BYTES = 1 << 20
 
 def _read_yaml(path) -> dict:
     """The top-level mapping of a YAML file; ConfigError for a missing, unreadable, too large
-    (> :data:`MAX_YAML_BYTES`), undecodable or invalid file, or one that is not a mapping."""
+    (> :data:`MAX_YAML_BYTES`), undecodable or invalid file, or one that is not a mapping (the
+    message does not repeat the path: the callers put it in front)."""
     path = Path(path)
     try:
         with open(path, "rb") as fh:
             raw = fh.read(MAX_YAML_BYTES + 1)
     except FileNotFoundError:
-        raise ConfigError(f"{path}: no such file") from None
+        raise ConfigError("no such file") from None
     except IsADirectoryError:
-        raise ConfigError(f"{path}: is a directory, not a YAML file") from None
+        raise ConfigError("is a directory, not a YAML file") from None
     except OSError as e:
-        raise ConfigError(f"{path}: cannot be read ({e.strerror})") from None
+        raise ConfigError(f"cannot be read ({e.strerror})") from None
     if len(raw) > MAX_YAML_BYTES:
-        raise ConfigError(f"{path}: larger than {MAX_YAML_BYTES} bytes: not a configuration "
-                          "file")
+        raise ConfigError(f"larger than {MAX_YAML_BYTES} bytes: not a configuration file")
     try:
         data = yaml.safe_load(raw.decode("utf-8")) or {}
     except UnicodeDecodeError:
-        raise ConfigError(f"{path}: not a text (UTF-8) file") from None
+        raise ConfigError("not a text (UTF-8) file") from None
     except yaml.YAMLError as e:
         text = " ".join(str(e).split())
-        raise ConfigError(f"{path}: not valid YAML ({text})") from None
+        raise ConfigError(f"not valid YAML ({text})") from None
     if not isinstance(data, dict):
-        raise ConfigError(f"{path}: expected a mapping at the top level")
+        raise ConfigError("expected a mapping at the top level")
     return data
 
 
 def load_calibration(path=None) -> Calibration:
     path = DEFAULT_CALIBRATION if path is None else path
-    data = _read_yaml(path)
     try:
-        return from_dict(Calibration, data)
+        return from_dict(Calibration, _read_yaml(path))
     except ConfigError as e:
         raise ConfigError(f"{path}: {e}") from None
 
 
 def load_settings(path=None) -> Settings:
     path = DEFAULT_PROCESSING if path is None else path
-    data = _read_yaml(path)
     try:
-        return from_dict(Settings, data)
+        return from_dict(Settings, _read_yaml(path))
     except ConfigError as e:
         raise ConfigError(f"{path}: {e}") from None
 

@@ -25,8 +25,9 @@ import yaml
 from politof_node import cli
 from politof_node.capture import (MAX_MEMBER_BYTES, Capture, CaptureError, load_capture,
                                   save_capture)
-from politof_node.config import (BACKUP_SUFFIX, DEFAULT_CALIBRATION, Calibration,
-                                 load_calibration, replace_file, save_calibration)
+from politof_node.config import (BACKUP_SUFFIX, DEFAULT_CALIBRATION, Calibration, ConfigError,
+                                 load_calibration, load_settings, replace_file,
+                                 save_calibration)
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -587,6 +588,14 @@ def test_replace_file_fsyncs_before_the_rename(tmp_path, monkeypatch):
     replace_file(tmp_path / "x.yaml", "k0: 0.7\n")
     assert order[:2] == ["fsync", "replace"]
     assert (tmp_path / "x.yaml").read_text() == "k0: 0.7\n"
+
+
+def test_config_errors_name_the_file_once(tmp_path):
+    for load, p in ((load_calibration, tmp_path / "absent.yaml"),
+                    (load_settings, (tmp_path / "d.yaml").mkdir() or tmp_path / "d.yaml")):
+        with pytest.raises(ConfigError) as e:
+            load(p)
+        assert str(e.value).count(str(p)) == 1, str(e.value)
 
 
 # ------------------------------------------------------------------------------------------
