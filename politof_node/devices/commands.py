@@ -25,6 +25,13 @@ def _floats(text: str) -> List[float]:
     return [float(x) for x in text.split(",") if x.strip()]
 
 
+def _check_angles(angles) -> List[float]:
+    """``angles`` [deg] as floats, each finite and within +-:data:`MAX_STAGE_MOVE_DEG`, checked
+    before any device is opened (LimitError names the bad one)."""
+    from .stage import check_move_angle
+    return [check_move_angle(x, MAX_STAGE_MOVE_DEG) for x in angles]
+
+
 def cmd_devices(a) -> int:
     """List attached stages (FTDI serial ports) and sensor bridges (USB), and the emulators."""
     from serial.tools import list_ports
@@ -61,12 +68,10 @@ def cmd_devices(a) -> int:
 
 
 def cmd_stage(a) -> int:
-    from .stage import check_move_angle, open_stage
-    angle = None
-    if a.action == "move":
-        if a.angle is None:
-            raise ValueError("stage move: give the angle in degrees")
-        angle = check_move_angle(a.angle, MAX_STAGE_MOVE_DEG)
+    from .stage import open_stage
+    if a.action == "move" and a.angle is None:
+        raise ValueError("stage move: give the angle in degrees")
+    angle = _check_angles([a.angle])[0] if a.action == "move" else None
     with open_stage(a.stage) as st:
         info = st.info
         print(f"{info.model} serial {info.serial}, firmware {info.firmware}")
@@ -90,11 +95,10 @@ def cmd_capture(a) -> int:
     from .mlx75027 import SensorConfig
     from .sensor import open_sensor
     from .sequencer import CaptureSequencer, SequencerConfig, to_capture_file
-    from .stage import check_move_angle, open_stage
-    for angle in a.angles:
-        check_move_angle(angle, MAX_STAGE_MOVE_DEG)
+    from .stage import open_stage
     cal = load_calibration(a.config)
     freqs = a.fmod
+    _check_angles(a.angles)
     seq_cfg = SequencerConfig(mode="list", angles_deg=a.angles, settle_s=a.settle,
                               polarizer_zero_deg=cal.polarizer_zero_deg)
     caps = []
