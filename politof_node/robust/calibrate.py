@@ -31,7 +31,7 @@ from typing import Callable, List, Sequence, Tuple
 import numpy as np
 import yaml
 
-from ..config import Calibration, Settings, replace_file
+from ..config import Calibration, Settings
 
 
 @dataclass
@@ -114,6 +114,7 @@ class RobustCalibration:
 
     def save(self, path) -> Path:
         """Write as YAML (atomically, the previous file kept: config.replace_file)."""
+        from ..config import replace_file
         return replace_file(path, "# robust estimator calibration (politof_node.robust.calibrate)\n"
                             + yaml.safe_dump(self.to_dict(), sort_keys=False))
 
