@@ -340,9 +340,10 @@ CASES = CAPTURE_CASES + YAML_CASES + URL_CASES + ANGLE_CASES
 FORK_RUNNER = r"""
 import json, os, sys, traceback
 from politof_node import cli
-from politof_node.calibration import commands as calibration_commands
 cli.build_parser()
 calibrate_in_cli = %(calibrate_in_cli)r
+if not calibrate_in_cli:
+    from politof_node.calibration import commands as calibration_commands
 results = []
 for job in json.loads(sys.stdin.read()):
     sys.stdout.flush()
