@@ -237,7 +237,7 @@ def check_move_angle(angle_deg, bound_deg: float) -> float:
     except (TypeError, ValueError):
         raise LimitError(f"angle {angle_deg!r} is not a number [deg]") from None
     if not math.isfinite(a) or abs(a) > bound_deg:
-        raise LimitError(f"angle {angle_deg!r} deg is outside the allowed "
+        raise LimitError(f"angle {a:g} deg is outside the allowed "
                          f"[-{bound_deg:g}, {bound_deg:g}] deg")
     return a
 
