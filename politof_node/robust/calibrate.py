@@ -113,11 +113,10 @@ class RobustCalibration:
                    captures=list(d.get("captures", [])))
 
     def save(self, path) -> Path:
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text("# robust estimator calibration (politof_node.robust.calibrate)\n"
-                        + yaml.safe_dump(self.to_dict(), sort_keys=False))
-        return path
+        """Write as YAML (atomically, the previous file kept: config.replace_file)."""
+        from ..config import replace_file
+        return replace_file(path, "# robust estimator calibration (politof_node.robust.calibrate)\n"
+                            + yaml.safe_dump(self.to_dict(), sort_keys=False))
 
     @classmethod
     def load(cls, path) -> "RobustCalibration":

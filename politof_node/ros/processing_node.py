@@ -81,7 +81,8 @@ frame id):
   ``backscatter/phase`` (32FC1)          its phase psi [rad]
   ``flags/image`` (mono8)                pixel flags (politof_node.estimator constants)
   ``dehazed/image`` (32FC1)              instant-dehazing intensity of each pair [DN]
-                                         (seed 001), header of the pair's cross frame
+                                         (seed 001), header of the pair's cross frame; the
+                                         transmission bounded below by dehaze.T_MIN (0.1)
   ``scattering_state`` (politof_node/ScatteringState, latched)  each new state
   ``/diagnostics`` (diagnostic_msgs/DiagnosticArray)  rates, input latency (stamp -> taps
                                          received) and latency (stamp -> outputs
@@ -244,12 +245,15 @@ class ProcessingNode:
     # -- callback: classify and hand over, nothing else ---------------------------------------
     def _on_taps(self, msg) -> None:
         import rospy
-        from .taps import classify
+        from .taps import classify, polarizer_angle
         self.rate_in.tick()
         self.latency_in.add((rospy.Time.now() - msg.header.stamp).to_sec())
         kind = classify(msg, self.cfg.angle_tolerance_deg)
         if kind is None:
             self.malformed.inc("unknown_angle")
+            self.last_error = (f"unknown_angle: polarizer angle {polarizer_angle(msg)} deg is "
+                               f"neither parallel (0) nor cross (90) within "
+                               f"{self.cfg.angle_tolerance_deg} deg")
             return
         self.slots.put(kind, (msg, rospy.get_time()))
 
