@@ -33,14 +33,16 @@ def test_timing_log_and_gc_freeze(master, tmp_path):
         pub = rospy.Publisher(f"/{NS}/taps", PolarTaps, queue_size=50)
         assert wait_connections(pub, 1, 60), launch.output()[-2000:]
         t0 = rospy.Time.now()
-        n = 0
-        for k in range(4):                        # 4 pairs: 8 frames, 4 of them cross
+        # pairs until four depth frames have come out: the node's newest-frame-wins slot may
+        # drop a cross frame that arrives while the first state is computed (a loaded machine)
+        for k in range(16):
             for m in capture_msgs(cap, t0 + rospy.Duration(0.5 * k), seq_id=2 * k):
                 m.header.stamp = rospy.Time.now()
                 pub.publish(m)
-                n += 1
                 time.sleep(0.2)
-        assert depth.wait(4, 30), launch.output()[-3000:]
+            if len(depth.wait(4, 2.0)) >= 4:
+                break
+        assert len(depth.wait(4, 30)) >= 4, launch.output()[-3000:]
 
         def frozen(m):
             v = diagnostic_values(m, f"{NS}/processing: processing")
