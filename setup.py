@@ -4,6 +4,7 @@ from catkin_pkg.python_setup import generate_distutils_setup
 
 setup(**generate_distutils_setup(
     packages=['politof_node', 'politof_node.sim', 'politof_node.devices', 'politof_node.ros',
-              'politof_node.baselines', 'politof_node.calibration'],
+              'politof_node.estimator', 'politof_node.methods', 'politof_node.methods.baselines',
+              'politof_node.robust', 'politof_node.calibration'],
     package_dir={'': '.'},
 ))

@@ -47,12 +47,27 @@ def path_length_m(r, rays, b):
     return np.asarray(r) + np.linalg.norm(p, axis=-1)
 
 
-def range_from_path_m(L, vb, b2):
-    """Range along the ray [m] from path ``L`` [m]: exact inverse of L = r + |r*v - b|.
+def depth_from_path_m(L, vb, b2, half_vz):
+    """Depth along the optical axis [m] from the round-trip path ``L`` [m]: the exact inverse
+    of ``L = r + |r*v - b|`` for the range r, times v_z: ``v_z (L^2 - |b|^2) / (2 (L - v.b))``.
 
-    ``vb`` = v.b per pixel, ``b2`` = |b|^2. (L^2 - |b|^2) / (2*(L - v.b)).
+    ``vb`` = v.b per pixel [m], ``b2`` = |b|^2 [m^2], ``half_vz`` = v_z / 2 per pixel (0.5: the
+    range itself). In ``L``'s precision, in the order of the descatterer's kernel
+    (:func:`politof_node.estimator.kernels.depth_and_flags`), which it is the reference of;
+    division by zero gives inf/NaN, without a warning.
     """
-    return (L * L - b2) / (2.0 * (L - vb))
+    den = L - vb
+    d = L * L
+    d -= b2
+    d *= half_vz
+    with np.errstate(divide="ignore", invalid="ignore"):
+        d /= den
+    return d
+
+
+def range_from_path_m(L, vb, b2):
+    """Range along the ray [m] from path ``L`` [m] (:func:`depth_from_path_m` with v_z = 1)."""
+    return depth_from_path_m(np.asarray(L, np.result_type(L, np.float32)), vb, b2, 0.5)
 
 
 @dataclass(frozen=True)
@@ -97,6 +112,7 @@ class Geometry:
         self.rays, self.xn = pixel_rays(self.K, self.shape, self.dist)
         v = self.rays
         self.vz = v[..., 2].astype(np.float32)
+        self.half_vz = (0.5 * v[..., 2]).astype(np.float32)
         self.vb = (v @ self.b).astype(np.float32)
         self.b2 = float(self.b @ self.b)
         if fog_start.kind == "plane":
@@ -142,12 +158,13 @@ class Geometry:
 
     def depth_from_phase(self, phase_rad):
         """Depth along the optical axis [m] (float32) from unwrapped path phase [rad]."""
-        L = phase_rad * np.float32(self.mpr)
-        r = (L * L - np.float32(self.b2)) / (np.float32(2.0) * (L - self.vb))
-        return r * self.vz
+        return depth_from_path_m(phase_rad * np.float32(self.mpr), self.vb, np.float32(self.b2),
+                                 self.half_vz)
 
     def depth_from_path(self, L):
-        return range_from_path_m(L, self.vb, self.b2) * self.vz
+        """Depth along the optical axis [m] from round-trip path [m] (in L's precision)."""
+        return depth_from_path_m(np.asarray(L, np.result_type(L, np.float32)), self.vb,
+                                 self.b2, self.half_vz)
 
     def phase_from_depth(self, depth_m):
         """Path phase [rad] of depth ``depth_m`` along the optical axis (inverse of the above)."""

@@ -1,17 +1,18 @@
-"""Fused per-pixel loops for the descatterer's hot path (numba, compiled on first use), and at
-the end of the file the emulated sensor's rendering and the RAW12 byte work.
+"""Fused per-pixel loops (numba, compiled on first use): the phasors of raw taps, the point
+cloud, and at the end of the file the emulated sensor's rendering and the RAW12 byte work. The
+descatterer's kernels are in :mod:`politof_node.estimator.kernels`, next to the numpy
+reference they mirror.
 
-A VGA frame through :meth:`politof_node.estimator.Descatterer.descatter` is about thirty
-numpy passes over 1.2 MB arrays; each of these kernels does a run of them in one pass,
-pixel by pixel, with the same float32 operations in the same order, so that the results are
-the same bits (``tests/test_kernels.py`` runs both on the same frames and compares them with
+Each kernel does a run of numpy passes over 1.2 MB arrays in one pass, pixel by pixel, with
+the same float32 operations in the same order, so that the results are the same bits
+(``tests/test_kernels.py`` runs both on the same frames and compares them with
 ``array_equal``). The kernels release the interpreter lock while they run (``nogil``), so the
 ROS node's receiving and sending threads are not held up by them.
 
-The numpy expressions in ``estimator.py`` (and in ``sim/`` and ``devices/usb_protocol.py``
-for the emulator's kernels) stay the reference: they run when numba is not
-installed or ``POLITOF_NUMBA=0`` is set (:data:`ENABLED`). ``fastmath`` stays off, so LLVM
-neither reorders nor contracts the arithmetic.
+The numpy expressions (``phasor.py``, ``ros/conversions.py``, and ``sim/`` and
+``devices/usb_protocol.py`` for the emulator's kernels) stay the reference: they run when
+numba is not installed or ``POLITOF_NUMBA=0`` is set (:data:`ENABLED`). ``fastmath`` stays
+off, so LLVM neither reorders nor contracts the arithmetic.
 """
 from __future__ import annotations
 
@@ -24,13 +25,14 @@ try:
         raise ImportError("POLITOF_NUMBA=0")
     from numba import njit
     ENABLED = True
-except ImportError:          # the numpy reference path of estimator.py is used instead
+except ImportError:          # the numpy reference paths are used instead
     ENABLED = False
 
     def njit(*args, **kwargs):
         return lambda f: f
 
-_JIT = dict(nogil=True, cache=True, fastmath=False, error_model="numpy")
+#: numba options of every kernel (here and in :mod:`politof_node.estimator.kernels`)
+JIT_OPTIONS = _JIT = dict(nogil=True, cache=True, fastmath=False, error_model="numpy")
 
 
 @njit(**_JIT)
@@ -60,105 +62,6 @@ def taps_to_frame(taps, ambient, o0, o1, o2, o3, sgn, sat_level, re, im, s, sat)
 
 
 @njit(**_JIT)
-def amplitude_root(mr, mi, s, ur, ui, R, p, k0, m2, A, nob, ok):
-    """|m|^2 into ``m2``; eq. (16)'s root ``A = r / (sqrt(q^2 - p r) - q)`` with
-    ``q = Re(m conj(u)) - c R``, ``r = c^2 - |m|^2``, ``c = k0 s``, where it exists
-    (``ok``), else 0; ``nob``: r < 0 (contrast above k0)."""
-    H, W = mr.shape
-    zero = np.float32(0.0)
-    for i in range(H):
-        for j in range(W):
-            a, b = mr[i, j], mi[i, j]
-            mm = a * a + b * b
-            m2[i, j] = mm
-            c = s[i, j] * k0
-            q = a * ur[i, j] + b * ui[i, j]
-            q = q - c * R[i, j]
-            r = c * c - mm
-            disc = q * q - p[i, j] * r
-            if disc < zero:                      # np.maximum(disc, 0): NaN stays NaN
-                disc = zero
-            den = np.sqrt(disc) - q
-            neg = r < zero
-            nob[i, j] = neg
-            good = (den > zero) and not neg
-            ok[i, j] = good
-            A[i, j] = r / den if good else zero
-
-
-@njit(**_JIT)
-def subtract_backscatter(mr, mi, A, ur, ui, zr, zi):
-    """The target phasor ``z = m - A u``."""
-    H, W = mr.shape
-    for i in range(H):
-        for j in range(W):
-            a = A[i, j]
-            zr[i, j] = mr[i, j] - a * ur[i, j]
-            zi[i, j] = mi[i, j] - a * ui[i, j]
-
-
-@njit(**_JIT)
-def unwrap_to_path(phase, phi_min_mod, phi_min, two_pi, mpr, L):
-    """``phase`` [0, 2 pi) -> [phi_min, phi_min + 2 pi) in place; path ``L = phase * mpr``."""
-    H, W = phase.shape
-    zero = np.float32(0.0)
-    for i in range(H):
-        for j in range(W):
-            ph = phase[i, j] - phi_min_mod[i, j]
-            ph = ph + (two_pi if ph < zero else zero)
-            ph = ph + phi_min[i, j]
-            phase[i, j] = ph
-            L[i, j] = ph * mpr
-
-
-@njit(**_JIT)
-def depth_and_flags(L, vb, b2, half_vz, min_d, max_d, saturated, m2, min_amp2, invalid_mask,
-                    flags, depth, invalid):
-    """Depth ``vz (L^2 - |b|^2) / (2 (L - v.b))`` and the flags: ``flags`` holds the bits set
-    so far and gains PHASE_RANGE (16), SATURATED (1), LOW_AMPLITUDE (2); depth is NaN where
-    ``flags & invalid_mask``."""
-    H, W = L.shape
-    nan = np.float32(np.nan)
-    zero = np.uint8(0)
-    for i in range(H):
-        for j in range(W):
-            x = L[i, j]
-            den = x - vb[i, j]
-            d = x * x
-            d = d - b2
-            d = d * half_vz[i, j]
-            d = d / den
-            f = flags[i, j]
-            if not (d >= min_d and d <= max_d):
-                f |= np.uint8(16)
-            if saturated[i, j]:
-                f |= np.uint8(1)
-            if m2[i, j] < min_amp2:
-                f |= np.uint8(2)
-            flags[i, j] = f
-            bad = (f & invalid_mask) != zero
-            invalid[i, j] = bad
-            depth[i, j] = nan if bad else d
-
-
-@njit(**_JIT)
-def confidence(amp, s, gain_k, read2_k, invalid, conf):
-    """``a^2 / (a^2 + k (gain s+ + read^2))``, 0 where invalid."""
-    H, W = amp.shape
-    zero = np.float32(0.0)
-    for i in range(H):
-        for j in range(W):
-            a2 = amp[i, j] * amp[i, j]
-            v = s[i, j]
-            if v < zero:                         # np.maximum(s, 0): NaN stays NaN
-                v = zero
-            v = v * gain_k
-            v = v + read2_k
-            v = v + a2
-            conf[i, j] = zero if invalid[i, j] else a2 / v
-
-
-@njit(**_JIT)
 def interleave_cloud(depth, x_over_z, y_over_z, intensity, out):
     """Organized x, y, z, intensity points ``out`` (H, W, 4) from depth along the optical axis
     and each pixel's normalised coordinates; ``intensity`` (H, W) or an empty array (0).
@@ -177,60 +80,6 @@ def interleave_cloud(depth, x_over_z, y_over_z, intensity, out):
             out[i, j, 3] = intensity[i, j] if has_i else np.float32(0.0)
     return dense
 
-
-@njit(**_JIT)
-def signed_root(mr, mi, c, r, ur, ui, R, p, have_p, A, ok, disc_out, re_mu_out):
-    """The robust estimator's signed root of eq. (16) (``RobustDescatterer._root``):
-    ``A = r / max(den, 1e-6) * ok`` with ``ok = den > 1e-6``, ``den = sqrt(disc) - q``; also
-    ``disc`` and ``Re(m conj u)``. ``p = R^2 - 1`` is computed when ``have_p`` is False."""
-    H, W = mr.shape
-    zero = np.float32(0.0)
-    one = np.float32(1.0)
-    tiny = np.float32(1e-6)
-    for i in range(H):
-        for j in range(W):
-            rm = mr[i, j] * ur[i, j] + mi[i, j] * ui[i, j]
-            re_mu_out[i, j] = rm
-            Rij = R[i, j]
-            q = rm - c[i, j] * Rij
-            pij = p[i, j] if have_p else Rij * Rij - one
-            rij = r[i, j]
-            d = q * q - pij * rij
-            if d < zero:
-                d = zero
-            disc_out[i, j] = d
-            den = np.sqrt(d) - q
-            good = den > tiny
-            ok[i, j] = good
-            if den < tiny:                           # np.maximum(den, 1e-6): NaN stays
-                den = tiny
-            A[i, j] = (rij / den) * (one if good else zero)
-
-
-@njit(**_JIT)
-def root_weights(A, ok, disc, c, R, s, saturated, c0, c1, w):
-    """Inverse variance of the root (``RobustDescatterer._weights``):
-    ``disc / max((c - A R)^2 (c1 s+ + c0), 1e-12)``, zero where there is no root or a tap
-    saturated; ``ok`` loses the saturated pixels (in place)."""
-    H, W = A.shape
-    zero = np.float32(0.0)
-    one = np.float32(1.0)
-    floor = np.float32(1e-12)
-    for i in range(H):
-        for j in range(W):
-            zt = c[i, j] - A[i, j] * R[i, j]
-            zt = zt * zt
-            nv = s[i, j]
-            if nv < zero:
-                nv = zero
-            nv = nv * c1
-            nv = nv + c0
-            nv = nv * zt
-            if nv < floor:
-                nv = floor
-            good = ok[i, j] and not saturated[i, j]
-            ok[i, j] = good
-            w[i, j] = (disc[i, j] / nv) * (one if good else zero)
 
 
 # --------------------------------------------------------------------------------------------

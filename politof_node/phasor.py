@@ -80,15 +80,6 @@ def _rotate(re, im, calib: Calibration):
     return re, im
 
 
-def phasor_from_taps(taps, ambient, calib: Calibration):
-    """``(z complex64, s float32)`` of taps ``(..., 4, H, W)``; see :func:`phasor_parts`."""
-    re, im, s = phasor_parts(taps, ambient, calib)
-    z = np.empty(re.shape, dtype=np.complex64)
-    z.real = re
-    z.imag = im
-    return z, s
-
-
 def frame_from_taps(taps, ambient, calib: Calibration, fused: bool = True) -> Frame:
     """:class:`Frame` of one polarizer state from taps (4, H, W) and ambient (H, W) [DN].
 

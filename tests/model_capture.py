@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from politof_node import scattering
+from politof_node.estimator import model as scattering
 from politof_node.capture import Capture
 from politof_node.config import FogStart
 from politof_node.geometry import Geometry

@@ -11,7 +11,7 @@ import pytest
 
 from model_capture import model_capture, step_depth
 from politof_node import cli
-from politof_node.baselines import common
+from politof_node.methods.baselines import common
 from politof_node.capture import Capture, save_capture
 from politof_node.config import Calibration, FogStart, Settings, model_settings
 from politof_node.geometry import Geometry
@@ -62,7 +62,7 @@ def target(depth, amp, f=80e6, k0=0.71):
 
 def fog_phasor(f=80e6, sigma=1.0, scale=300.0, k0=0.71):
     """A realistic backscatter phasor per pixel: the closed-form integral J of METHOD.md."""
-    from politof_node import scattering
+    from politof_node.estimator import model as scattering
     g = geometry(f)
     return scale * scattering.J(sigma - 1j, g.phi0), scale * scattering.J(sigma, g.phi0) / k0
 
@@ -356,7 +356,7 @@ def test_every_method_runs_through_politof_evaluate(tmp_path, capsys):
     assert {"polarimetric", "pdi", "treibitz_schechner", "zhang2022", "fujimura2020",
             "muraji2019", "dehaze"} <= set(methods)
     # and the paired table puts each of them beside the estimator on their shared pixels
-    from politof_node.baselines import report
+    from politof_node.methods.baselines import report
     assert report.main([str(tmp_path / "caps"), "--out", str(tmp_path / "paired.md")]) == 0
     paired = (tmp_path / "paired.md").read_text()
     assert all(f"| {m} |" in paired for m in methods if m != "polarimetric")

@@ -19,7 +19,7 @@ def test_core_import_leaves_rospy_out():
             "politof_node.devices.apt, politof_node.devices.stage, "
             "politof_node.devices.stage_emulator, politof_node.devices.sensor, "
             "politof_node.devices.usb_emulator, politof_node.devices.sequencer, "
-            "politof_node.baselines; politof_node.methods.available_methods(); "
+            "politof_node.methods.baselines; politof_node.methods.available_methods(); "
             "bad = [m for m in sys.modules if m == 'rospy' or m.startswith('rospy.')]; "
             "print(bad); sys.exit(1 if bad else 0)")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,

@@ -1,5 +1,6 @@
-"""The fused kernels (politof_node/kernels.py) against the numpy expressions they replace:
-the same bits on every output, in every branch of the descatterer."""
+"""The fused kernels (politof_node/kernels.py, politof_node/estimator/kernels.py) against the
+numpy expressions they replace: the same bits on every output, in every branch of the
+descatterer."""
 import dataclasses
 
 import numpy as np
@@ -106,7 +107,8 @@ def test_kernels_see_a_difference():
 ])
 @pytest.mark.parametrize("confidence", [True, False])
 def test_robust_descatter_same_bits(opts, confidence):
-    from politof_node.robust import RobustDescatterer, estimate_state_robust, robust_settings_for
+    from politof_node.estimator import (RobustDescatterer, estimate_state_robust,
+                                        robust_settings_for)
     cal, st = load_calibration(), load_settings()
     rs = robust_settings_for(cal, opts)
     cap, par, cro = frames("thick", 5, cal, saturate=True, nan_px=True)

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from model_capture import step_depth
-from politof_node import scattering
+from politof_node.estimator import model as scattering
 from politof_node.capture import Capture, load_capture
 from politof_node.config import Calibration, FogStart, Settings, model_settings
 from politof_node.geometry import Geometry
@@ -16,11 +16,11 @@ from politof_node.sim import montecarlo as mc
 from politof_node.sim.fog import backscatter
 from politof_node.sim.mie import DropletCloud, bhmie, mie_phase_matrix, scalar_phase_matrix
 from politof_node.sim.realistic import EFFECTS, RealisticWorld, write_realistic_set
-import politof_node.robust as R
+import politof_node.estimator as R
 from politof_node.robust import ablation
-from politof_node.robust.calibrate import ForwardDelayTable, RobustCalibration, calibrate
-from politof_node.robust.core import weighted_median
-from politof_node.robust.registry import run_robust
+from politof_node.calibration.robust_fit import RobustCalibration, calibrate
+from politof_node.estimator import ForwardDelayTable, weighted_median
+from politof_node.methods.robust import run_robust
 
 F80 = 80e6
 
@@ -179,7 +179,7 @@ def truncated_capture(depth, sigma=0.8, alpha=0.4, k0=0.71, k0_target=None, T=20
     si = alpha * sigma
 
     def J(k):
-        return np.exp(-k * p0) * scattering._J_scaled(k, p0, pT)
+        return np.exp(-k * p0) * scattering.J_scaled(k, p0, pT)
     zSp, sSp = P * J(sigma - 1j), P * J(sigma).real / k0
     zSu = U * (J(si - 1j) - J(sigma - 1j))
     sSu = U * (J(si).real - J(sigma).real) / k0
@@ -247,10 +247,10 @@ def test_truncated_sigma_inversion(model):
     pe = p0 * rng.uniform(1.05, 5, 500)
     if model == "mean":
         def fwd(s):
-            return scattering._E1_scaled(s, p0, pe) / scattering._J_scaled(s, p0, pe) - p0
+            return scattering.E1_scaled(s, p0, pe) / scattering.J_scaled(s, p0, pe) - p0
     else:
         def fwd(s):
-            return np.angle(scattering._J_scaled(s - 1j, p0, pe))
+            return np.angle(scattering.J_scaled(s - 1j, p0, pe))
     D = fwd(sig)
     est = R.truncated_sigma(D, p0, pe, model)
     assert np.all(np.isfinite(est))

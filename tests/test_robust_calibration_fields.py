@@ -17,22 +17,14 @@ from politof_node.calibration.robust import calibrate_robust
 from politof_node.config import (DEFAULT_CALIBRATION, Calibration, ConfigError, Settings,
                                  from_dict, load_calibration, model_settings, save_calibration,
                                  to_dict)
+from politof_node.calibration.robust_fit import RobustCalibration
+from politof_node.estimator import (ForwardDelayTable, RobustSettings, forward_delay_of,
+                                    robust_settings_for)
 from politof_node.methods import get_method, make_context
-from politof_node.robust import registry
-from politof_node.robust.calibrate import ForwardDelayTable, RobustCalibration
-from politof_node.robust.core import RobustSettings, forward_delay_of, robust_settings_for
-from politof_node.robust.registry import run_robust
+from politof_node.methods.robust import run_robust
 
 FIELDS = dict(k0_in_fog=0.6774, forward_delay_coeffs_m=[-0.0035, 0.0253],
               forward_delay_tau_max=1.25)
-
-
-@pytest.fixture(autouse=True)
-def _restore_defaults():
-    """configure() changes the process-wide DEFAULTS: put them back after each test."""
-    saved = registry.DEFAULTS
-    yield
-    registry.DEFAULTS = saved
 
 
 @pytest.fixture(scope="module")
@@ -197,22 +189,23 @@ def test_robust_method_takes_the_delay_table_from_the_calibration(thick):
     assert np.array_equal(nod.depth, a.depth, equal_nan=True)
 
 
-def test_configured_defaults_win_over_the_calibration(thick, tmp_path):
+def test_method_options_win_over_the_calibration_and_stay_with_their_method(thick):
     st = Settings()
     ctx = make_context(thick, Calibration(k0_in_fog=0.66), st)
-    registry.configure(k0_in_fog=0.69)
-    got = get_method("robust")(ctx)
+    given = get_method("robust", {"k0_in_fog": 0.69})
+    got = given(ctx)
     assert np.array_equal(got.depth, run_robust(ctx, RobustSettings(k0_in_fog=0.69)).depth,
                           equal_nan=True)
-    # configure_from: a calibration file with the fields, or a RobustCalibration
-    registry.DEFAULTS = RobustSettings()
-    p = save_calibration(tmp_path / "cal.yaml", Calibration(**FIELDS))
-    rs = registry.configure_from(p)
-    assert rs.k0_in_fog == 0.6774 and rs.forward_delay == ForwardDelayTable([-0.0035, 0.0253], 1.25)
-    registry.DEFAULTS = RobustSettings()
-    rc = RobustCalibration(alpha=0.8, k0_in_fog=0.68, delay=ForwardDelayTable([0.01], 1.0))
-    rs = registry.configure_from(rc.save(tmp_path / "robust.yaml"))
-    assert rs.k0_in_fog == 0.68 and rs.forward_delay == ForwardDelayTable([0.01], 1.0)
+    assert got.state.k0 == 0.69 and got.state.robust["k0_in_fog"] == 0.69
+    # options are the method's own: a method built without them keeps the calibration's
+    plain = get_method("robust")(ctx)
+    assert plain.state.k0 == 0.66
+    assert not np.array_equal(plain.depth, got.depth, equal_nan=True)
+    assert np.array_equal(given(ctx).depth, got.depth, equal_nan=True)
+    with pytest.raises(ConfigError, match="unknown key"):
+        get_method("robust", {"k0": 0.7})
+    with pytest.raises(ConfigError, match="no options"):
+        get_method("cross", {"fog_test": False})
 
 
 def test_off_with_a_calibration_is_still_the_estimator(thick):

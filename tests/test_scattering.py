@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 from scipy import integrate, optimize, special
 
-from politof_node import scattering as S
+from politof_node.estimator import model as S
 
 
 def quad_weight(fn, phi0, upper=np.inf):

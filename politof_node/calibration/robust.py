@@ -2,7 +2,7 @@
 forward-delay table (``forward_delay_coeffs_m``, ``forward_delay_tau_max``) and alpha, fitted
 for the robust estimator on foggy captures of scenes whose depth is known.
 
-The fit is :func:`politof_node.robust.calibrate.calibrate` (golden section for k0_in_fog on
+The fit is :func:`politof_node.calibration.robust_fit.calibrate` (golden section for k0_in_fog on
 the mean depth RMSE, an alpha grid, a least-squares delay polynomial kept only if it lowers
 the RMSE). The reference depth of a fog capture is the depth the camera measures without fog
 (the seed paper's protocol): a depth image [m] (``.npy``), or a capture of the same scene
@@ -64,7 +64,7 @@ def realistic_set_reference(path) -> Optional[Path]:
 
 def calibration_updates(rc, alpha: bool = True, k0: bool = True) -> dict:
     """The :class:`Calibration` keys of a
-    :class:`~politof_node.robust.calibrate.RobustCalibration`: ``alpha`` (if ``alpha``),
+    :class:`~.robust_fit.RobustCalibration`: ``alpha`` (if ``alpha``),
     ``k0_in_fog`` (None unless ``k0``), ``forward_delay_coeffs_m``, ``forward_delay_tau_max``."""
     updates = {}
     if alpha:
@@ -88,12 +88,12 @@ def calibrate_robust(items: Sequence[Tuple[str, Capture, object]], calib: Calibr
     delay are refitted, not used); ``region``: 'paper' (the seed paper's centre crop, as the
     ablation scores) or 'full'. Returns a :class:`Result` whose updates are the
     :class:`Calibration` keys (alpha only if ``fit_alpha``) and whose ``details['robust']`` is
-    the :class:`~politof_node.robust.calibrate.RobustCalibration`.
+    the :class:`~.robust_fit.RobustCalibration`.
     """
     from ..evaluate import paper_crop
     from ..methods import make_context
-    from ..robust.calibrate import calibrate
-    from ..robust.core import robust_settings_for
+    from ..estimator import robust_settings_for
+    from .robust_fit import calibrate
     if region not in ("paper", "full"):
         raise CalibrationError(PROCEDURE, f"region: 'paper' or 'full', got {region!r}")
     rs = robust_settings_for(calib) if rs is None else rs

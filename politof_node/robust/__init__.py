@@ -1,16 +1,6 @@
-"""Descattering that holds up on realistic fog and real sensor noise (docs/REALISTIC_FOG.md).
-
-``core``: :class:`RobustSettings`, the fog-presence test, weighted and truncated sigma,
-:class:`RobustDescatterer`, :func:`robust_settings_for` (the options for a calibration);
-``calibrate``: the forward-scatter delay table and the calibration that produces it;
-``ablation``: the realistic captures, the ablation table and the ``politof`` subcommands.
-Importing the package registers the ``robust*`` methods.
+"""Offline tools of the robust estimator (docs/REALISTIC_FOG.md): ``ablation`` (the realistic
+captures, the ablation table and the ``politof`` subcommands) and ``timing`` (its cost). The
+estimator itself is :mod:`politof_node.estimator` (options: :mod:`politof_node.estimator.options`),
+its methods :mod:`politof_node.methods.robust`, its calibration
+:mod:`politof_node.calibration.robust_fit`.
 """
-from . import registry  # noqa: F401  (registers the robust methods)
-from .core import (RobustDescatterer, RobustSettings, RobustState, estimate_state_robust,
-                   fog_presence, forward_delay_of, robust_settings_for, truncated_sigma,
-                   weighted_median)
-
-__all__ = ["RobustDescatterer", "RobustSettings", "RobustState", "estimate_state_robust",
-           "fog_presence", "forward_delay_of", "robust_settings_for", "truncated_sigma",
-           "weighted_median"]

@@ -29,8 +29,8 @@ import numpy as np
 from ..capture import load_capture
 from ..config import Calibration, Settings, load_calibration, load_settings, paper_settings
 from ..evaluate import paper_crop
-from .calibrate import RobustCalibration, calibrate
-from .core import RobustSettings
+from ..calibration.robust_fit import RobustCalibration, calibrate
+from ..estimator import RobustSettings
 
 EVAL_SCENES = tuple(range(6))
 CALIBRATION_SCENES = (6, 7, 8, 9)
@@ -152,7 +152,7 @@ def run_row(row: Row, rc: Optional[RobustCalibration], cap, calib: Calibration,
             settings: Settings):
     """The row's depth [m] (H, W) and confidence on one capture."""
     from ..methods import get_method, make_context
-    from .registry import run_robust
+    from ..methods.robust import run_robust
     cal, st = _setup(row, calib, settings)
     if row.kind == "cross":
         out = get_method("cross")(make_context(cap, cal, st))

@@ -29,9 +29,9 @@ The order of results depends only on the order of the frames, so the same frames
 give bit-identical outputs.
 
 ``method`` ``'robust'`` or one of its ``robust-*`` variants (docs/REALISTIC_FOG.md) takes the
-same cached path with :class:`~politof_node.robust.core.RobustDescatterer` and
-:func:`~politof_node.robust.core.estimate_state_robust`; its options are the variant's, then
-``robust`` (a dict of :class:`~politof_node.robust.core.RobustSettings` fields), and its
+same cached path with :class:`~politof_node.estimator.RobustDescatterer` and
+:func:`~politof_node.estimator.estimate_state_robust`; its options are the variant's, then
+``robust`` (a dict of :class:`~politof_node.estimator.RobustSettings` fields), and its
 calibrated constants (``k0_in_fog``, the forward-delay table) the calibration's.
 Any other ``method`` runs a registered method
 (:func:`politof_node.methods.get_method`) on each cross frame with the newest parallel frame
@@ -48,6 +48,7 @@ import numpy as np
 from ..config import Calibration, Settings
 from ..estimator import Descatterer, ScatteringState, estimate_state
 from ..geometry import Geometry
+from ..methods import NeedsParallelFrame
 from ..phasor import Frame, PolarizerPair, frame_from_taps
 
 #: per-cross-frame images the core can compute (the node asks only for subscribed ones)
@@ -172,8 +173,8 @@ class ProcessingCore:
         #: RobustSettings of a robust method (None: the plain estimator or a registered method)
         self.robust = None
         if method == "robust" or method.startswith("robust-"):
-            from ..robust.core import robust_settings_for
-            from ..robust.registry import VARIANTS
+            from ..estimator import robust_settings_for
+            from ..methods.robust import VARIANTS
             if method not in VARIANTS:
                 raise ValueError(f"unknown method {method!r}: robust variants are "
                                  f"{', '.join(VARIANTS)}")
@@ -224,7 +225,7 @@ class ProcessingCore:
         """(state, descatterer armed with it or None, dehazed image or None); touches no
         attribute the stream uses, so it may run in another thread."""
         if self.robust is not None:
-            from ..robust.core import estimate_state_robust
+            from ..estimator import estimate_state_robust
             st = estimate_state_robust(p.phasors, c.phasors, c.geometry, c.calib, self.settings,
                                        self.robust, stamp=c.frame.stamp)
         else:
@@ -269,7 +270,7 @@ class ProcessingCore:
 
     def _new_descatterer(self, g: Geometry) -> Descatterer:
         if self.robust is not None:
-            from ..robust.core import RobustDescatterer
+            from ..estimator import RobustDescatterer
             return RobustDescatterer(g, self.calib, self.settings, self.robust)
         return Descatterer(g, self.calib, self.settings)
 
@@ -303,7 +304,7 @@ class ProcessingCore:
         else:
             try:
                 images = self._run_method(c, state, img_wants)
-            except ValueError:
+            except NeedsParallelFrame:
                 # the method needs a parallel frame that has not come yet: hold the frame
                 c.used = False
                 self.counts["cross_out"] -= 1

@@ -193,7 +193,7 @@ class ProcessingNode:
         self._robust_summary = ""
         if self.core.robust is not None:
             import dataclasses
-            from ..robust.core import RobustSettings
+            from ..estimator import RobustSettings
             base = RobustSettings()
             self._robust_summary = ", ".join(
                 f"{f.name}={getattr(self.core.robust, f.name)!r}"

@@ -65,7 +65,6 @@ def test_first_pair_equals_core_method(caps):
 @pytest.mark.parametrize("method", ["robust", "robust-box"])
 def test_robust_methods_take_the_cached_path_with_the_same_numbers(caps, method):
     import dataclasses
-    import politof_node.robust  # noqa: F401  (registers the robust methods)
     # a calibration carrying the robust constants: the node must use them like the CLI does
     cal = dataclasses.replace(load_calibration(), k0_in_fog=0.69)
     st = load_settings()

@@ -22,10 +22,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..methods import MethodContext, MethodOutput, register
-from ..phasor import Frame
+from ...phasor import Frame
+from ..registry import MethodContext, MethodOutput, register
 from .common import (MEDIUM_ONLY, medium_only_mask, options_from_settings, phasor_images,
-                     phasor_output, require_parallel)
+                     phasor_output)
 
 
 def _parts(par: Frame, cross: Frame):
@@ -57,7 +57,7 @@ def pdi_phasor(par: Frame, cross: Frame):
 @register("pdi", "polarization-difference imaging on phasors: depth from z_parallel - z_cross "
                  "(assumes depolarized backscatter, partly polarized target)")
 def pdi(ctx: MethodContext) -> MethodOutput:
-    par = require_parallel(ctx.pair, "pdi")
+    par = ctx.parallel("pdi")
     cross = ctx.pair.cross
     zd = pdi_phasor(par, cross)
     return phasor_output(ctx, zd, par.s + cross.s, par.saturated | cross.saturated,
@@ -99,7 +99,7 @@ def estimate_backscatter_dop(par: Frame, cross: Frame, fraction: float):
                                 "backscatter = polarization difference / DoP, subtracted")
 def treibitz_schechner(ctx: MethodContext) -> MethodOutput:
     opt = options_from_settings(ctx.settings)
-    par = require_parallel(ctx.pair, "treibitz_schechner")
+    par = ctx.parallel("treibitz_schechner")
     cross = ctx.pair.cross
     mask = None
     p_scat = opt.ts_dop
@@ -154,7 +154,7 @@ def zhang_phasors(par: Frame, cross: Frame, dop_phasor: complex):
                        "DoP phasor of background pixels; depth where objects are")
 def zhang2022(ctx: MethodContext) -> MethodOutput:
     opt = options_from_settings(ctx.settings)
-    par = require_parallel(ctx.pair, "zhang2022")
+    par = ctx.parallel("zhang2022")
     cross = ctx.pair.cross
     mask, _ = medium_only_mask(par, cross, opt.medium_fraction)
     D = estimate_dop_phasor(par, cross, mask)

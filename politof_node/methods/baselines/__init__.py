@@ -1,5 +1,5 @@
-"""Methods the estimator is compared with; each module registers its methods in
-:data:`politof_node.methods.METHODS` on import (docs/BASELINES.md describes them).
+"""Methods the estimator is compared with; each module registers its methods on import
+(:mod:`politof_node.methods` imports them; docs/BASELINES.md describes them).
 
 =================================  ======================  ======================================
 module                             methods                 family
@@ -11,14 +11,9 @@ module                             methods                 family
                                                            pixels by robust IRLS
 ``multifrequency``                 ``muraji2019``          same-depth clusters across
                                                            modulation frequencies
-``dehazing``                       ``dehaze``              instant dehazing (seed 001) on offsets
+``dehaze_depth``                   ``dehaze``              instant dehazing (seed 001) on offsets
 =================================  ======================  ======================================
 
 ``report`` (not a method) puts every method beside the estimator on the pixels both give depth
-on: ``python -m politof_node.baselines.report DIR``.
+on: ``python -m politof_node.methods.baselines.report DIR``.
 """
-from . import common  # noqa: F401
-from . import dehazing  # noqa: F401
-from . import multifrequency  # noqa: F401
-from . import polarization_difference  # noqa: F401
-from . import scattering_background  # noqa: F401

@@ -15,9 +15,10 @@ from typing import Dict, Optional
 
 import numpy as np
 
-from ..config import ConfigError, Settings, from_dict
-from ..estimator import MEDIUM_ONLY, NO_MODEL, Descatterer
-from ..phasor import Frame, PolarizerPair
+from ...config import ConfigError, Settings, from_dict
+from ...estimator import MEDIUM_ONLY, NO_MODEL, Descatterer
+from ...phasor import Frame, PolarizerPair
+from ..registry import MethodOutput
 
 #: flag bits the baselines add to those of :mod:`politof_node.estimator` (1..16, defined
 #: there with the others); both make depth NaN
@@ -101,13 +102,6 @@ def total_frame(pair: PolarizerPair) -> Frame:
     return Frame(re=p.re + x.re, im=p.im + x.im, s=p.s + x.s, saturated=p.saturated | x.saturated)
 
 
-def require_parallel(pair: PolarizerPair, name: str) -> Frame:
-    if pair.parallel is None:
-        raise ValueError(f"method {name!r} needs a parallel (or fitted) frame besides the cross "
-                         "frame; the capture has only a cross frame")
-    return pair.parallel
-
-
 def phasor_noise_dn(s, settings: Settings, n_frames: int = 1):
     """Standard deviation [DN] of each phasor component (re or im) of a sum of ``n_frames``
     frames with total offset ``s`` [DN], from the tap noise model of the settings.
@@ -150,7 +144,6 @@ def phasor_output(ctx, z, s, saturated, no_depth=None, no_depth_flag: int = MEDI
     confidence); ``no_depth`` (H, W) bool pixels get NaN and ``no_depth_flag``. Non-finite
     phasors become 0, i.e. low amplitude.
     """
-    from ..methods import MethodOutput
     z = np.asarray(z)
     z = np.where(np.isfinite(z), z, 0)
     des = Descatterer(ctx.geometry, ctx.calib, ctx.settings)

@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..methods import MethodContext, MethodOutput, register
+from ..registry import MethodContext, MethodOutput, register
 from .common import (MEDIUM_ONLY, options_from_settings, phasor_images, phasor_noise_dn,
                      phasor_output, total_frame)
 

@@ -27,10 +27,16 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..dehaze import dehaze as dehaze_offsets
-from ..estimator import PHASE_RANGE, SATURATED, estimate_state
-from ..methods import MethodContext, MethodOutput, register
-from .common import NO_MODEL, medium_only_mask, options_from_settings, require_parallel
+from ...dehaze import dehaze as dehaze_offsets
+from ...estimator import PHASE_RANGE, SATURATED, ScatteringState, estimate_state
+from ..registry import MethodContext, MethodOutput, register
+from .common import NO_MODEL, medium_only_mask, options_from_settings
+
+
+def pair_state(ctx: MethodContext) -> ScatteringState:
+    """The plain estimator's scattering state of the pair (the method's first step)."""
+    return estimate_state(ctx.parallel("dehaze"), ctx.pair.cross, ctx.geometry, ctx.calib,
+                          ctx.settings, stamp=ctx.stamp)
 
 
 def beta_per_m(ctx: MethodContext, opt):
@@ -39,10 +45,7 @@ def beta_per_m(ctx: MethodContext, opt):
         return float(opt.dehaze_beta_per_m)
     if opt.dehaze_scale == "none":
         return None
-    state = ctx.state
-    if state is None:
-        state = estimate_state(ctx.pair.parallel, ctx.pair.cross, ctx.geometry, ctx.calib,
-                               ctx.settings)
+    state = ctx.state if ctx.state is not None else pair_state(ctx)
     if not state.valid:
         return None
     return 2.0 * state.sigma_i / ctx.geometry.mpr
@@ -55,10 +58,11 @@ def depth_from_optical_depth(beta_z, beta: float, geometry):
 
 
 @register("dehaze", "instant dehazing with polarization (seed 001) on offsets: dehazed "
-                    "intensity and beta*z, scaled to metres with a calibrated beta")
+                    "intensity and beta*z, scaled to metres with a calibrated beta",
+          estimate_fn=pair_state)
 def dehaze(ctx: MethodContext) -> MethodOutput:
     opt = options_from_settings(ctx.settings)
-    par = require_parallel(ctx.pair, "dehaze")
+    par = ctx.parallel("dehaze")
     cross = ctx.pair.cross
     st = ctx.settings
     mask = None

@@ -300,7 +300,7 @@ def adam_fit_sigma(D, phi0, model: str = "exact", iterations: int = 3000, lr: fl
 
 # -- unpolarized backscatter phase and amplitude ratio (sections 4-5) ----------------------
 
-def _J_scaled(k, a, b=None):
+def J_scaled(k, a, b=None):
     """``exp(k*a) * integral_a^b exp(-k*phi)/phi^2 dphi`` (b = None: to infinity)."""
     out = q_scaled(k * a) / a
     if b is not None:
@@ -308,7 +308,7 @@ def _J_scaled(k, a, b=None):
     return out
 
 
-def _E1_scaled(k, a, b=None):
+def E1_scaled(k, a, b=None):
     """``exp(k*a) * integral_a^b exp(-k*phi)/phi dphi`` = exp(ka)*(E1(ka) - E1(kb))."""
     out = exp1_scaled(k * a)
     if b is not None:
@@ -341,14 +341,14 @@ def unpolarized_backscatter(sigma: float, alpha: float, phi0, model: str = "exac
         e = np.exp(-(sigma - si) * phi0)
     else:
         raise ValueError(f"dop_origin: 'camera' or 'fog_start', got {dop_origin!r}")
-    Jr = _J_scaled(si, phi0, b) - e * _J_scaled(sigma, phi0, b)
+    Jr = J_scaled(si, phi0, b) - e * J_scaled(sigma, phi0, b)
     # the complex J carry exp(-(k - 1j)*phi0): the extra exp(1j*phi0) is added back to psi
-    Zc = _J_scaled(si - 1j, phi0, b) - e * _J_scaled(sigma - 1j, phi0, b)
+    Zc = J_scaled(si - 1j, phi0, b) - e * J_scaled(sigma - 1j, phi0, b)
     R = Jr / np.abs(Zc)
     if model == "exact":
         psi = phi0 + np.angle(Zc)
     elif model == "mean":
-        psi = (_E1_scaled(si, phi0, b) - e * _E1_scaled(sigma, phi0, b)) / Jr
+        psi = (E1_scaled(si, phi0, b) - e * E1_scaled(sigma, phi0, b)) / Jr
     else:
         raise ValueError(f"model: 'exact' or 'mean', got {model!r}")
     return psi, R

@@ -1,4 +1,5 @@
-"""What the robust estimator calibrates in a foggy chamber, and how.
+"""The fit of the robust estimator's constants in a foggy chamber (the procedure that runs it
+and writes the calibration is :mod:`.robust`).
 
 Two effects of real fog are beyond the seed paper's model and are calibrated here from
 captures of scenes with known depth (for the chamber: calibration scenes in fog, with the
@@ -32,48 +33,9 @@ import numpy as np
 import yaml
 
 from ..config import Calibration, Settings
-
-
-@dataclass
-class ForwardDelayTable:
-    """Path bias [m] as a polynomial in the optical depth tau of the target path.
-
-    ``coeffs_m`` (c_1, ..., c_n): ``dL(tau) = sum c_k tau^k``; ``tau_max``: beyond the
-    calibrated range the polynomial is held at its value there (no extrapolation).
-    """
-
-    coeffs_m: Sequence[float] = field(default_factory=list)
-    tau_max: float = 0.0
-
-    def path_bias_m(self, sigma: float, phase, phi0):
-        """dL [m] (float32 array like ``phase``) for state sigma [1/rad], target path phase
-        and fog-start phase [rad]."""
-        tau = np.subtract(np.asarray(phase, np.float32), np.asarray(phi0, np.float32))
-        tau *= np.float32(sigma)
-        np.clip(tau, np.float32(0), np.float32(self.tau_max), out=tau)
-        out = np.zeros_like(tau)
-        for c in reversed(self.coeffs_m):               # Horner: (c_n tau + ...) tau
-            out += np.float32(c)
-            out *= tau
-        return out
-
-    @classmethod
-    def fit(cls, tau, dL, degree: int = 2, trim: float = 3.0) -> "ForwardDelayTable":
-        """Least squares of ``dL`` [m] on tau^1..tau^degree, after dropping points more than
-        ``trim`` robust standard deviations from the median (edge pixels, outliers)."""
-        tau = np.asarray(tau, np.float64).ravel()
-        dL = np.asarray(dL, np.float64).ravel()
-        ok = np.isfinite(tau) & np.isfinite(dL) & (tau >= 0)
-        tau, dL = tau[ok], dL[ok]
-        if tau.size < degree + 1:
-            return cls([], 0.0)
-        med = np.median(dL)
-        mad = 1.4826 * np.median(np.abs(dL - med)) + 1e-9
-        keep = np.abs(dL - med) < trim * mad
-        tau, dL = tau[keep], dL[keep]
-        X = np.stack([tau ** k for k in range(1, degree + 1)], axis=1)
-        c, *_ = np.linalg.lstsq(X, dL, rcond=None)
-        return cls([float(v) for v in c], float(np.percentile(tau, 99)))
+from ..estimator import (ForwardDelayTable, RobustDescatterer, apply_wiggle,
+                         estimate_state_robust)
+from ..methods import make_context
 
 
 @dataclass
@@ -115,7 +77,7 @@ class RobustCalibration:
     def save(self, path) -> Path:
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text("# robust estimator calibration (politof_node.robust.calibrate)\n"
+        path.write_text("# robust estimator calibration (politof_node.calibration.robust_fit)\n"
                         + yaml.safe_dump(self.to_dict(), sort_keys=False))
         return path
 
@@ -155,8 +117,6 @@ def calibrate(items: Sequence[Tuple[str, object, np.ndarray]], calib: Calibratio
     value), ``fit_delay=False`` fits no table. The fog test is off while calibrating (the
     captures are foggy by construction).
     """
-    from ..methods import make_context
-    from .core import RobustDescatterer, estimate_state_robust
     rs = rs.with_(forward_delay=None, fog_test=False)
     prepared = []
     for name, cap, ref in items:
@@ -172,7 +132,7 @@ def calibrate(items: Sequence[Tuple[str, object, np.ndarray]], calib: Calibratio
         errs, taus, dls = [], [], []
         r = rs.with_(k0_in_fog=k0f, forward_delay=delay)
         for name, ctx, st, ref, m in prepared:
-            s = dataclasses.replace(st, alpha=alpha, sigma_i=alpha * st.sigma)
+            s = dataclasses.replace(st, alpha=alpha, sigma_i=alpha * st.sigma, k0=k0f)
             cal = dataclasses.replace(ctx.calib, alpha=alpha)
             d = RobustDescatterer(ctx.geometry, cal, ctx.settings, r)
             d.set_state(s)
@@ -183,7 +143,7 @@ def calibrate(items: Sequence[Tuple[str, object, np.ndarray]], calib: Calibratio
             if collect and s.valid:
                 g = ctx.geometry
                 L_ref = g.phase_from_depth(ref)[ok] * g.mpr
-                L_est = out.phase[ok] * g.mpr
+                L_est = apply_wiggle(out.phase[ok] * g.mpr, cal)    # before the delay
                 taus.append(s.sigma * (out.phase[ok] - g.phi0[ok]))
                 dls.append(L_est - L_ref)
         val = float(np.nanmean(errs))

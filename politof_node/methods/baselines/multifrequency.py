@@ -39,10 +39,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..estimator import LOW_AMPLITUDE, PHASE_RANGE, SATURATED
-from ..methods import MethodContext, MethodOutput, register
-from ..phasor import polarizer_pair
-from ..units import C_M_PER_S
+from ...estimator import LOW_AMPLITUDE, PHASE_RANGE, SATURATED
+from ...phasor import polarizer_pair
+from ...units import C_M_PER_S
+from ..registry import MethodContext, MethodOutput, register
 from .common import NO_MODEL, options_from_settings, phasor_noise_dn, total_frame
 
 MIN_FREQUENCIES = 3

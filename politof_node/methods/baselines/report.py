@@ -21,14 +21,15 @@ from typing import List, Optional, Sequence
 
 import numpy as np
 
-from ..capture import load_capture
-from ..config import load_calibration, load_settings
-from ..evaluate import FOG_ORDER
+from ...capture import load_capture
+from ...config import load_calibration, load_settings
+from ...evaluate import FOG_ORDER
+from ..registry import available_methods, get_method, make_context
 
 
 def _region(shape, region: str):
     """The scoring region of ``politof evaluate`` (the seed paper's centre crop by default)."""
-    from .. import evaluate
+    from ... import evaluate
     if hasattr(evaluate, "region_mask"):
         m = evaluate.region_mask(shape, region)
         return np.ones(shape, bool) if m is None else np.asarray(m, bool)
@@ -39,7 +40,6 @@ def paired_rows(cap, name: str, methods: Sequence[str], reference: str, calib, s
                 region: str = "paper"):
     """[(capture, fog, method, rmse_method_cm, rmse_reference_cm, shared_coverage)], scored on
     the same region as ``politof evaluate``."""
-    from ..methods import get_method, make_context
     ctx = make_context(cap, calib, settings)
     gt = np.asarray(cap.depth_gt, np.float64)
     have = np.isfinite(gt) & (gt > 0) & _region(cap.shape, region)
@@ -89,7 +89,6 @@ def paired_table(rows, reference: str) -> str:
 
 
 def main(argv: Optional[List[str]] = None) -> int:
-    from ..methods import available_methods
     ap = argparse.ArgumentParser(prog="python -m politof_node.baselines.report",
                                  description=__doc__.split("\n\n")[0])
     ap.add_argument("captures", help="directory of .npz captures with depth_gt")

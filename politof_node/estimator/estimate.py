@@ -1,0 +1,99 @@
+"""The first of the estimator's two steps: the scattering state from one parallel + cross pair
+(METHOD.md section 3), plain (:func:`estimate_state`) or with the robust options
+(:func:`estimate_state_robust`, docs/REALISTIC_FOG.md). The state records the constants it was
+computed with; the descatterer (:mod:`.descatter`) takes them from it."""
+from __future__ import annotations
+
+import dataclasses
+from typing import Optional
+
+import numpy as np
+
+from ..config import Calibration, Settings
+from ..geometry import Geometry
+from ..phasor import Frame
+from .descatter import RobustDescatterer
+from .options import RobustSettings
+from .sigma import (_stride, component_variance, fog_presence, per_pixel_sigma,
+                    truncated_sigma_map, weighted_median)
+from .state import RobustState, ScatteringState
+
+
+def _energy(amp, parallel: Frame, cross: Frame) -> float:
+    """Mean polarized backscatter amplitude |z_d| [DN] over pixels unsaturated in both."""
+    unsat = ~parallel.saturated & ~cross.saturated
+    return float(np.mean(amp[unsat])) if np.any(unsat) else float("nan")
+
+
+def _median(sigma_map) -> float:
+    ok = np.isfinite(sigma_map)
+    return float(np.median(sigma_map[ok])) if np.any(ok) else float("nan")
+
+
+def estimate_state(parallel: Frame, cross: Frame, geometry: Geometry, calib: Calibration,
+                   settings: Settings, stamp: Optional[float] = None) -> ScatteringState:
+    """Scattering state from one parallel + cross pair (METHOD.md section 3): the median of
+    the per-pixel sigma, the calibration's alpha and k0."""
+    sigma_map, amp = per_pixel_sigma(parallel, cross, geometry, settings)
+    sigma = _median(sigma_map)
+    return ScatteringState(sigma=sigma, sigma_i=calib.alpha * sigma, alpha=calib.alpha,
+                           k0=calib.k0,
+                           valid_fraction=float(np.count_nonzero(np.isfinite(sigma_map)))
+                           / sigma_map.size,
+                           backscatter_energy=_energy(amp, parallel, cross),
+                           fmod_hz=geometry.fmod_hz, phase_model=settings.phase_model,
+                           dop_origin=settings.dop_origin, stamp=stamp, sigma_map=sigma_map)
+
+
+def estimate_state_robust(parallel: Frame, cross: Frame, geometry: Geometry, calib: Calibration,
+                          settings: Settings, rs: RobustSettings,
+                          stamp: Optional[float] = None) -> RobustState:
+    """The scattering state with the robust options (fog test, weighted and truncated sigma);
+    its ``k0`` is the one the robust descatterer uses (``rs.k0_in_fog``, else the
+    calibration's) and ``robust`` holds the options.
+
+    With ``truncate_sigma`` the per-pixel integrals end at the cross phase (earlier than the
+    target's in fog, so a conservative end); if the descatterer truncates too
+    (``truncate_iterations`` > 0), the cross frame is then descattered with that state and
+    sigma estimated once more with the integrals ending at the descattered target phase (at
+    the back wall at the latest), which makes the pair consistent: on data that follows the
+    truncated model both are then exact.
+    """
+    g = geometry
+    present, earl, se, n_test = (True, float("nan"), float("nan"), 0)
+    if rs.fog_test:
+        present, earl, se, n_test = fog_presence(parallel, cross, g, settings, rs)
+    var_d = None
+    if rs.weighted_sigma:
+        var_d = component_variance(parallel.s, settings) + component_variance(cross.s, settings)
+
+    def state_from(sigma_map, amp):
+        ok = np.isfinite(sigma_map)
+        plain = _median(sigma_map)
+        if rs.weighted_sigma and np.any(ok):
+            sigma = weighted_median(sigma_map[ok], (amp * amp / (2 * var_d))[ok])
+        else:
+            sigma = plain
+        k = _stride(g.shape) if rs.truncate_sigma else 1
+        n_in = (-(-g.shape[0] // k)) * (-(-g.shape[1] // k))      # pixels that were tried
+        return RobustState(sigma=sigma, sigma_i=calib.alpha * sigma, alpha=calib.alpha,
+                           k0=rs.k0_for(calib),
+                           valid_fraction=float(np.count_nonzero(ok)) / n_in,
+                           backscatter_energy=_energy(amp, parallel, cross), fmod_hz=g.fmod_hz,
+                           phase_model=settings.phase_model, dop_origin=settings.dop_origin,
+                           stamp=stamp, sigma_map=sigma_map, robust=rs.as_dict(),
+                           fog_present=present, earliness=earl, earliness_se=se,
+                           test_pixels=n_test, sigma_unweighted=plain)
+
+    if not rs.truncate_sigma:
+        return state_from(*per_pixel_sigma(parallel, cross, g, settings))
+    first = state_from(*truncated_sigma_map(parallel, cross, g, settings, None))
+    if not (np.isfinite(first.sigma) and first.sigma > 0) or rs.truncate_iterations == 0:
+        # without truncation in the descatterer the cross phase is the end used (a second
+        # pass would need psi, R for every pixel: a set_state, ~60 ms at VGA)
+        return first
+    d = RobustDescatterer(g, calib, settings, rs.with_(fog_test=False, forward_delay=None,
+                                                        noise_confidence=False))
+    d.set_state(dataclasses.replace(first, fog_present=True))
+    phase_T = d.descatter(cross, confidence=False).phase
+    return state_from(*truncated_sigma_map(parallel, cross, g, settings, phase_T))

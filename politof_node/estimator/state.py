@@ -1,0 +1,77 @@
+"""The scattering state: what one parallel + cross pair tells about the medium, with every
+constant it was computed with (the descatterer takes them from the state, not from elsewhere,
+so a published state says exactly what was used)."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Optional
+
+import numpy as np
+
+
+@dataclass
+class ScatteringState:
+    """What one parallel + cross pair tells about the medium.
+
+    ``sigma``, ``sigma_i`` [1/rad of path phase] (NaN when no pixel gave a solution: then the
+    state is not ``valid`` and descattering leaves the cross phasor as it is); ``alpha``;
+    ``k0`` the amplitude/offset ratio of target light the amplitude root of eq. (16) uses with
+    this state (the calibration's k0, or the robust estimator's ``k0_in_fog``);
+    ``valid_fraction`` of pixels that gave a sigma; ``backscatter_energy`` mean polarized
+    backscatter amplitude |z_d| [DN] over unsaturated pixels; ``fmod_hz`` [Hz];
+    ``phase_model`` and ``dop_origin`` of the backscatter model; ``stamp`` [s] of the pair;
+    ``robust`` the robust estimator's options as a mapping (None: the plain estimator);
+    ``sigma_map`` (H, W) per-pixel estimates (NaN where none), kept for inspection.
+    """
+
+    sigma: float
+    sigma_i: float
+    alpha: float
+    k0: float
+    valid_fraction: float
+    backscatter_energy: float
+    fmod_hz: float
+    phase_model: str = "exact"
+    stamp: Optional[float] = None
+    sigma_map: Optional[np.ndarray] = field(default=None, repr=False)
+    dop_origin: str = "fog_start"
+    robust: Optional[dict] = None
+
+    @property
+    def valid(self) -> bool:
+        return bool(np.isfinite(self.sigma) and self.sigma > 0)
+
+    def scalars(self) -> dict:
+        """The state without its image (what the scattering-state message carries)."""
+        return dict(sigma=self.sigma, sigma_i=self.sigma_i, alpha=self.alpha, k0=self.k0,
+                    valid_fraction=self.valid_fraction,
+                    backscatter_energy=self.backscatter_energy, fmod_hz=self.fmod_hz,
+                    phase_model=self.phase_model, dop_origin=self.dop_origin,
+                    stamp=self.stamp, robust=self.robust)
+
+
+@dataclass
+class RobustState(ScatteringState):
+    """:class:`ScatteringState` plus what the robust estimation found.
+
+    ``fog_present`` (the fog-presence test's verdict; True when the test is off),
+    ``earliness`` and ``earliness_se`` (the test statistic and its standard error),
+    ``test_pixels`` (pixels in the test), ``sigma_unweighted`` (plain median, for comparison).
+    """
+
+    fog_present: bool = True
+    earliness: float = float("nan")
+    earliness_se: float = float("nan")
+    test_pixels: int = 0
+    sigma_unweighted: float = float("nan")
+
+    @property
+    def valid(self) -> bool:
+        return bool(self.fog_present and np.isfinite(self.sigma) and self.sigma > 0)
+
+    def scalars(self) -> dict:
+        d = super().scalars()
+        d.update(fog_present=self.fog_present, earliness=self.earliness,
+                 earliness_se=self.earliness_se, test_pixels=self.test_pixels,
+                 sigma_unweighted=self.sigma_unweighted)
+        return d
