@@ -120,18 +120,18 @@ class Geometry:
         else:
             r0 = np.full(self.shape, fog_start.value_m)
         self.fog_range_m = r0
-        self.phi0 = path_length_m(r0, v, self.b) / self.mpr
+        self.phi0 = self.path_phase(r0)
         if np.any(self.phi0 <= 0):
             raise ValueError("fog start gives phi0 <= 0; it must lie in front of the camera")
         self.fog_end = fog_end
         self.phi_end = None
         if fog_end is not None:
             r1 = fog_end.value_m / v[..., 2] if fog_end.kind == "plane" else np.full(self.shape, fog_end.value_m)
-            self.phi_end = path_length_m(r1, v, self.b) / self.mpr
+            self.phi_end = self.path_phase(r1)
             if np.any(self.phi_end <= self.phi0):
                 raise ValueError("fog end lies in front of the fog start for some pixels")
         rmin = self.min_depth_m / v[..., 2]
-        self.phi_min = (path_length_m(rmin, v, self.b) / self.mpr).astype(np.float32)
+        self.phi_min = self.path_phase(rmin).astype(np.float32)
         # unit phasors used on the hot path (complex64 to halve memory traffic)
         self.rot_phi0 = np.exp(-1j * self.phi0).astype(np.complex64)
         self.cos_phi0 = np.cos(self.phi0).astype(np.float32)
@@ -168,7 +168,10 @@ class Geometry:
 
     def phase_from_depth(self, depth_m):
         """Path phase [rad] of depth ``depth_m`` along the optical axis (inverse of the above)."""
-        r = np.asarray(depth_m, dtype=np.float64) / self.rays[..., 2]
+        return self.path_phase(np.asarray(depth_m, dtype=np.float64) / self.rays[..., 2])
+
+    def path_phase(self, r):
+        """Path phase [rad] (float64) of range ``r`` [m] along each pixel's ray."""
         return path_length_m(r, self.rays, self.b) / self.mpr
 
     def points(self, depth_m):

@@ -10,19 +10,24 @@ import numpy as np
 C_M_PER_S = 299_792_458.0
 
 
+def metres_per_radian(fmod_hz):
+    """Path length [m] per radian of path phase: c / (2*pi*f)."""
+    return C_M_PER_S / (2.0 * np.pi * fmod_hz)
+
+
+def radians_per_metre(fmod_hz):
+    """Path phase [rad] per metre of path: 2*pi*f / c."""
+    return 2.0 * np.pi * fmod_hz / C_M_PER_S
+
+
 def path_m_from_phase_rad(phase_rad, fmod_hz):
     """Round-trip path length [m] from path phase [rad] at modulation frequency [Hz]."""
-    return np.asarray(phase_rad) * (C_M_PER_S / (2.0 * np.pi * fmod_hz))
+    return np.asarray(phase_rad) * metres_per_radian(fmod_hz)
 
 
 def phase_rad_from_path_m(path_m, fmod_hz):
     """Path phase [rad] of a round-trip path length [m] at modulation frequency [Hz]."""
-    return np.asarray(path_m) * (2.0 * np.pi * fmod_hz / C_M_PER_S)
-
-
-def metres_per_radian(fmod_hz):
-    """Path length [m] per radian of path phase: c / (2*pi*f)."""
-    return C_M_PER_S / (2.0 * np.pi * fmod_hz)
+    return np.asarray(path_m) * radians_per_metre(fmod_hz)
 
 
 def unambiguous_range_m(fmod_hz):

@@ -49,7 +49,7 @@ from typing import Dict, Optional, Sequence
 
 import numpy as np
 
-from ..units import C_M_PER_S
+from ..units import radians_per_metre
 from .geometry import CHAMBER_Z
 
 #: extinction coefficient sigma_t [1/m] per named density, tuned (``python -m
@@ -234,7 +234,7 @@ def backscatter(rays: np.ndarray, r_a: np.ndarray, r_b: np.ndarray, source: Sequ
         return Backscatter(out_sp, out_su, out_zp, out_zu, n_used)
     pf = phase_function or fog.phase_function
     sig, kap, z0, z1 = fog.sigma_t, fog.kappa, fog.z_start_m, fog.z_end_m
-    kf = 2.0 * np.pi * freqs / C_M_PER_S          # rad per metre of path
+    kf = radians_per_metre(freqs)                 # rad per metre of path
     # dense fog concentrates the polarized part near r_a (decay 2*(sigma_t + kappa) per metre
     # of range): more nodes per metre keep the rule converged there
     per_m = nodes_per_m + 2.0 * (sig + kap)

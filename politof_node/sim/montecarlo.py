@@ -54,7 +54,7 @@ from typing import Dict, Optional, Sequence
 
 import numpy as np
 
-from ..units import C_M_PER_S
+from ..units import radians_per_metre
 from .geometry import CHAMBER_X, CHAMBER_Y, cast
 from .mie import PhaseMatrix
 
@@ -418,7 +418,7 @@ def run(scene, camera, medium: Medium, range_m, surface_id, normal, freqs_hz=(80
     NR = r_edges.size - 1
     freqs = np.atleast_1d(np.asarray(freqs_hz, dtype=np.float64))
     F = freqs.size
-    kf = 2.0 * np.pi * freqs / C_M_PER_S
+    kf = radians_per_metre(freqs)
     NCV, NCS = len(VOLUME_CLASSES), len(SURFACE_CLASSES)
     nsurf = len(scene.surfaces)
     n_vol = NCV * BV * BU * NR
@@ -613,7 +613,7 @@ def single_scatter_stokes(rays, r_a, r_b, source, medium: Medium, freqs_hz,
     b = np.asarray(source, dtype=np.float64)
     freqs = np.atleast_1d(np.asarray(freqs_hz, dtype=np.float64))
     F = freqs.size
-    kf = 2.0 * np.pi * freqs / C_M_PER_S
+    kf = radians_per_metre(freqs)
     s_out = np.zeros((3, N))
     z_out = np.zeros((3, F, N), np.complex128)
     span = np.asarray(r_b, np.float64) - np.asarray(r_a, np.float64)

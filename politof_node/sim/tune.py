@@ -21,6 +21,7 @@ from typing import Dict, Iterable, Optional, Sequence
 import numpy as np
 
 from ..evaluate import paper_crop
+from ..geometry import range_from_path_m
 from ..units import path_m_from_phase_rad
 from .fog import FOGS
 from .geometry import N_SCENES
@@ -44,8 +45,7 @@ def cross_tof_depth(taps: np.ndarray, rays: np.ndarray, light_offset_m, fmod_hz:
     L = path_m_from_phase_rad(np.mod(np.angle(z), 2.0 * np.pi), fmod_hz)
     b = np.asarray(light_offset_m, dtype=np.float64)
     vb = np.einsum("...j,j->...", rays, b)
-    r = (L * L - b @ b) / (2.0 * (L - vb))
-    return r * rays[..., 2]
+    return range_from_path_m(L, vb, b @ b) * rays[..., 2]
 
 
 def cross_rmse_m(world: World, fmod_hz: float = 80e6, rng=None, crop: bool = True) -> float:

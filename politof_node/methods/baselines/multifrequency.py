@@ -41,7 +41,8 @@ import numpy as np
 
 from ...estimator import LOW_AMPLITUDE, PHASE_RANGE, SATURATED
 from ...phasor import polarizer_pair
-from ...units import C_M_PER_S
+from ...units import (metres_per_radian, path_m_from_phase_rad, phase_rad_from_path_m,
+                      radians_per_metre)
 from ..registry import MethodContext, MethodOutput, register
 from .common import NO_MODEL, options_from_settings, phasor_noise_dn, total_frame
 
@@ -64,7 +65,7 @@ def path_from_directions(u, f_hz, signed: bool = True):
     df = np.diff(f)
     steps = np.angle(u[1:] * np.conj(u[:-1]))                       # 2 pi df L / c
     w = df[:, None] ** 2
-    L0 = np.sum(w * steps * (C_M_PER_S / (2 * np.pi * df))[:, None], axis=0) / np.sum(w)
+    L0 = np.sum(w * steps * metres_per_radian(df)[:, None], axis=0) / np.sum(w)
     best_L = best_res = None
     for sgn in ((1.0, -1.0) if signed else (1.0,)):
         phi = np.angle(sgn * u)
@@ -73,13 +74,13 @@ def path_from_directions(u, f_hz, signed: bool = True):
         acc = np.zeros_like(L0)
         Lk = np.empty_like(phi)
         for k in range(len(f)):
-            ph_model = 2 * np.pi * f[k] * L / C_M_PER_S
+            ph_model = phase_rad_from_path_m(L, f[k])
             n = np.round((ph_model - phi[k]) / (2 * np.pi))
-            Lk[k] = (phi[k] + 2 * np.pi * n) * C_M_PER_S / (2 * np.pi * f[k])
+            Lk[k] = path_m_from_phase_rad(phi[k] + 2 * np.pi * n, f[k])
             acc += f[k] ** 2 * Lk[k]
             acc_w += f[k] ** 2
             L = acc / acc_w
-        mis = (Lk - L) * (2 * np.pi * f[:, None] / C_M_PER_S)
+        mis = (Lk - L) * radians_per_metre(f)[:, None]
         res = np.sqrt(np.mean(mis * mis, axis=0))
         if best_L is None:
             best_L, best_res = L, res
@@ -127,7 +128,7 @@ def fit_path(d, f_hz, contrast):
     dn = d / np.asarray(contrast, np.float64)[:, None]
     amp = np.abs(dn)
     L, _ = path_from_directions(dn / np.where(amp > 0, amp, 1.0), f)
-    v = np.exp(1j * 2 * np.pi * f[:, None] * L[None, :] / C_M_PER_S)
+    v = np.exp(1j * phase_rad_from_path_m(L[None, :], f[:, None]))
     r = np.mean((dn * np.conj(v)).real, axis=0)
     res = np.sqrt(np.sum(np.abs(dn - r * v) ** 2, axis=0) / np.maximum(np.sum(amp * amp, axis=0), 1e-300))
     return L, r, res
@@ -256,7 +257,7 @@ def muraji_paths(Z, s, saturated, freqs, geometry, settings, opt, n_frames: int 
     best_k = np.full(N, -1, np.int64)
     if usable.size == 0:
         return path.reshape(H, W), cluster.reshape(H, W), score.reshape(H, W)
-    dirs = np.exp(1j * 2 * np.pi * freqs[None, :] * L_of[usable, None] / C_M_PER_S)   # (K', F)
+    dirs = np.exp(1j * phase_rad_from_path_m(L_of[usable, None], freqs[None, :]))   # (K', F)
     sv2 = Sv * Sv
     eps2 = opt.muraji_coherence_rad ** 2
     cc = contrast[:, None]
