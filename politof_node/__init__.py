@@ -7,13 +7,15 @@ pyserial and pyusb only, never rospy):
 - ``capture``      the capture file format (``.npz``) and its validation
 - ``config``       calibration and estimator settings (YAML) as dataclasses
 - ``phasor``       taps to phasor and offset, ambient subtraction, multi-angle fit
-- ``scattering``   the decay functions of the seed paper (E1, g(u), J(k)) and their inversion
 - ``geometry``     pixel rays, fog-start phase phi0, path length to range and depth, point clouds
-- ``estimator``    scattering state from a parallel+cross pair; descattering of a cross frame
+- ``estimator``    scattering state from a parallel+cross pair (``sigma``, ``state``); descattering
+                   of a cross frame (``descatter``); the decay functions of the seed paper (E1,
+                   g(u), J(k)) and their inversion (``model``); the robust options (``options``)
+- ``methods``      every depth method by name, with the same two steps (``registry``): the
+                   estimator, conventional ToF, the robust variants and the ``baselines``
 - ``dehaze``       instant dehazing with polarization (second seed paper)
 - ``sim``          physical simulator of foggy polarimetric captures with ground truth
 - ``devices``      K10CR1 stage (APT) and MLX75027 sensor (USB bridge) drivers and emulators
-- ``baselines``    methods the estimator is compared with
 - ``calibration``  procedures that measure every constant the estimator needs
 - ``ros``          thin ROS 1 node shells (the only modules that import rospy)
 """
