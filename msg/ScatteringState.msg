@@ -10,7 +10,8 @@ float64 sigma
 float64 sigma_i
 # Decay rate sigma per metre of round-trip path [1/m] (sigma / (c / (2 pi fmod))).
 float64 sigma_per_m
-# Calibration constants used: sigma_i/sigma ratio and unscattered amplitude/offset ratio.
+# Constants used: sigma_i/sigma ratio and the amplitude/offset ratio of target light in the
+# amplitude root (the calibration's k0; the robust estimator's k0_in_fog when it has one).
 float64 alpha
 float64 k0
 # Fraction of pixels that gave a sigma estimate [0, 1].
@@ -21,6 +22,11 @@ float64 backscatter_energy_dn
 float64 fmod_hz
 # 'exact' or 'mean' (the estimator's phase model).
 string phase_model
+# 'camera' or 'fog_start': where the backscatter's degree of polarization decays from.
+string dop_origin
+# The robust estimator's options the state was estimated with, as a YAML mapping (empty: the
+# plain estimator).
+string robust_options
 # True when sigma is finite and positive (descattering active).
 bool valid
 # Stamps and capture sequence ids of the two frames of the pair.

@@ -99,6 +99,7 @@ from dataclasses import dataclass, field
 from typing import Set
 
 import numpy as np
+import yaml
 
 from ..config import (ConfigError, from_dict, load_calibration, load_settings, to_dict)
 from ..config import Calibration, Settings
@@ -376,6 +377,8 @@ class ProcessingNode:
         m.backscatter_energy_dn = float(s.backscatter_energy)
         m.fmod_hz = float(s.fmod_hz)
         m.phase_model = s.phase_model
+        m.dop_origin = s.dop_origin
+        m.robust_options = yaml.safe_dump(s.robust, sort_keys=True) if s.robust else ""
         m.valid = s.valid
         m.parallel_stamp = o.parallel.header.stamp
         m.cross_stamp = o.cross.header.stamp

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 import rospy
 import xmlrpc.client
+import yaml
 from diagnostic_msgs.msg import DiagnosticArray
 from sensor_msgs.msg import CameraInfo, Image, JointState, PointCloud2
 from tf2_msgs.msg import TFMessage
@@ -183,6 +184,14 @@ def test_scattering_state_from_each_pair(system):
         assert st.valid and st.sigma > 0 and abs(st.sigma_i - st.alpha * st.sigma) < 1e-9
         assert 0.5 < st.valid_fraction <= 1 and st.backscatter_energy_dn > 0
         assert st.header.stamp == st.cross_stamp and st.header.frame_id == f"{NS}_optical_frame"
+        # the constants it was computed with: the settings' backscatter model and, for the
+        # robust estimator, its options and the k0 its descatterer used
+        assert st.dop_origin == load_settings().dop_origin
+        if st.robust_options:
+            opts = yaml.safe_load(st.robust_options)
+            assert opts["k0_in_fog"] in (None, st.k0) and isinstance(opts["fog_test"], bool)
+        else:
+            assert st.k0 == load_calibration().k0
         p, x = taps.get(st.parallel_stamp), taps.get(st.cross_stamp)
         if p is not None and x is not None:       # both still kept: the pair is real
             assert abs(p.angle_measured_deg) < 0.5 and abs(x.angle_measured_deg - 90) < 0.5
