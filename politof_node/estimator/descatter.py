@@ -114,7 +114,8 @@ class Descatterer:
         self.settings = settings
         self.state: Optional[ScatteringState] = None
         g = geometry
-        self._k0 = np.float32(calib.k0)
+        #: k0 of eq. (16): the state's (set_state), the one constant it is taken from
+        self._k0: Optional[np.float32] = None
         self._min_amp2 = np.float32(settings.min_amplitude_dn ** 2)
         # unwrapping into [phi_min, phi_min + 2*pi) after cv2.phase's [0, 2*pi)
         self._phi_min = g.phi_min.astype(np.float32)
@@ -137,10 +138,12 @@ class Descatterer:
         return [WiggleCorrection(self.calib)] if self.calib.wiggle_path_m else []
 
     def set_state(self, state: Optional[ScatteringState]) -> None:
+        """Arm the descatterer with ``state`` (None or not valid: plain cross ToF): psi, R per
+        pixel from its sigma and alpha, and k0 from the state."""
         self.state = state
         g = self.geometry
         if state is None or not state.valid:
-            self._ur = self._ui = self._R = self._p = None
+            self._ur = self._ui = self._R = self._p = self._k0 = None
             self._psi = np.full(g.shape, np.nan, np.float32)
             return
         psi, R = self._psi_R(state)
@@ -397,7 +400,6 @@ class RobustDescatterer(Descatterer):
         self._kvar_r = np.float32(0.5 * sd_scale ** 2)
         self._gain_r = np.float32(settings.gain_dn_per_e)
         self._read2_r = np.float32(settings.read_noise_dn ** 2)
-        self._set_noise_constants()
 
     def _set_noise_constants(self):
         """var(Re m) + k0^2 var(s) = c1*s + c0 [DN^2] (component_variance, offset_variance)."""
