@@ -149,7 +149,7 @@ class Settings:
     read_noise_dn: float = 0.88
     #: depth standard deviation [m] at which confidence is 0.5
     confidence_tolerance_m: float = 0.01
-    #: options of the baselines (politof_node.baselines.common.BaselineOptions), by name
+    #: options of the baselines (politof_node.methods.baselines.common.BaselineOptions), by name
     baselines: dict = field(default_factory=dict)
 
     def __post_init__(self):

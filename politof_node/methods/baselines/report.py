@@ -6,7 +6,7 @@ take for background) then looks better than one that answers everywhere. This ta
 reference (default: the estimator, ``polarimetric``) on exactly the same pixels as each other
 method, so the two columns of a cell differ only by the method.
 
-    python -m politof_node.baselines.report data/eval --out out/eval/paired.md \\
+    python -m politof_node.methods.baselines.report data/eval --out out/eval/paired.md \\
         [--reference polarimetric] [--methods cross,pdi,...]
 
 Per density, figures are means over captures of the per-capture RMSE [cm] on the shared pixels
@@ -89,7 +89,7 @@ def paired_table(rows, reference: str) -> str:
 
 
 def main(argv: Optional[List[str]] = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m politof_node.baselines.report",
+    ap = argparse.ArgumentParser(prog="python -m politof_node.methods.baselines.report",
                                  description=__doc__.split("\n\n")[0])
     ap.add_argument("captures", help="directory of .npz captures with depth_gt")
     ap.add_argument("--out", help="write the Markdown table here (default: print only)")
