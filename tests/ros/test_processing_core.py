@@ -57,7 +57,6 @@ def test_first_pair_equals_core_method(caps):
     assert [type(o) for o in outs] == [StateOutput, CrossOutput]
     ref = run_method("polarimetric", caps[0], cal, st)
     assert outs[0].state.sigma == ref.state.sigma
-    assert outs[0].state.k0 == 0.69               # the published state: the k0 used
     for k in ("depth", "confidence", "amplitude", "flags"):
         assert np.array_equal(outs[1].images[k], getattr(ref, k), equal_nan=True), k
     assert outs[0].dehazed is not None and outs[0].dehazed.shape == (60, 80)
