@@ -84,7 +84,7 @@ def calibrate_robust(items: Sequence[Tuple[str, Capture, object]], calib: Calibr
     depth array [m] or fog-free capture).
 
     ``rs``: the robust options the constants are fitted for (default
-    :func:`~politof_node.robust.core.robust_settings_for` of ``calib``; its k0_in_fog and
+    :func:`~politof_node.estimator.robust_settings_for` of ``calib``; its k0_in_fog and
     delay are refitted, not used); ``region``: 'paper' (the seed paper's centre crop, as the
     ablation scores) or 'full'. Returns a :class:`Result` whose updates are the
     :class:`Calibration` keys (alpha only if ``fit_alpha``) and whose ``details['robust']`` is

@@ -4,7 +4,7 @@
 the realistic simulator (:mod:`politof_node.sim.realistic`): evaluation scenes 0-5 and
 calibration scenes 6-9, each at none / thin / medium / thick, with the paper-protocol reference
 of every scene; calibrates every estimator configuration on the calibration scenes
-(:func:`politof_node.robust.calibrate.calibrate`: alpha, and where the configuration has them,
+(:func:`politof_node.calibration.robust_fit.calibrate`: alpha, and where the configuration has them,
 k0_in_fog and the forward-delay table); evaluates every configuration on the evaluation
 scenes; and writes the tables into docs/REALISTIC_FOG.md between the ablation markers.
 
