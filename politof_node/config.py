@@ -62,7 +62,8 @@ class Calibration:
     wiggle_path_m: list = field(default_factory=list)
     wiggle_error_m: list = field(default_factory=list)
     #: amplitude/offset ratio of target light in the foggy chamber, used by the robust
-    #: estimator's eq. (16) instead of k0 (None: k0); calibrated (politof_node.calibration.robust_fit)
+    #: estimator's eq. (16) instead of k0 (None: k0); calibrated
+    #: (politof_node.calibration.robust_fit)
     k0_in_fog: Optional[float] = None
     #: the robust estimator's forward-scatter delay table: path bias [m]
     #: ``sum_k c_k tau^k`` (coefficients c_1..c_n) of the target path's optical depth tau,
