@@ -39,6 +39,8 @@ def test_two_steps_give_what_running_the_method_gives(caps, name):
     cal, st = load_calibration(), load_settings()
     m = get_method(name)
     assert isinstance(m, Method) and m.name == name
+    assert m.needs_state == (name == "polarimetric" or name.startswith("robust"))
+    assert (m.robust_options(cal) is not None) == name.startswith("robust")
     ctx = make_context(caps[0], cal, st)
     state = m.estimate(ctx)
     assert state is None or isinstance(state, ScatteringState)

@@ -16,8 +16,8 @@ from typing import List, Optional
 import numpy as np
 
 from ..config import ConfigError
-from ..estimator import (DescatterResult, Descatterer, RobustDescatterer, RobustSettings,
-                         ScatteringState, estimate_state, estimate_state_robust)
+from ..estimator import (DescatterResult, Descatterer, RobustDescatterer, ScatteringState,
+                         estimate_state, estimate_state_robust)
 from ..phasor import Frame
 from .registry import Method, MethodContext, MethodOutput, register, register_method
 
@@ -44,14 +44,12 @@ class EstimatorMethod(Method):
     """
 
     _KEEP = 2
+    needs_state = True
 
     def __init__(self, name: str, description: str):
         super().__init__(name, description)
         self._armed: List[tuple] = []
         self._lock = threading.Lock()
-
-    def robust_options(self, calib) -> Optional[RobustSettings]:
-        return None
 
     def estimate(self, ctx: MethodContext) -> ScatteringState:
         par = ctx.parallel(self.name)

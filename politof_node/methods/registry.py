@@ -81,9 +81,18 @@ class Method:
     """A depth method in two steps (module docstring). ``name`` and ``description`` as
     registered."""
 
+    #: whether :meth:`descatter` is the method only with a state (without one it gives
+    #: plain cross-polarized ToF): a streaming core then waits for the first state
+    needs_state: bool = False
+
     def __init__(self, name: str, description: str):
         self.name = name
         self.description = description
+
+    def robust_options(self, calib: Calibration):
+        """The :class:`~politof_node.estimator.RobustSettings` the method runs with for
+        ``calib`` (None: not the robust estimator)."""
+        return None
 
     def estimate(self, ctx: MethodContext) -> Optional[ScatteringState]:
         """The scattering state of the context's pair (stamped ``ctx.stamp``), or None for a
