@@ -34,7 +34,9 @@ plain one of :mod:`politof_node.estimator` (the paper-faithful mode stays in ``S
 ``k0_in_fog`` and the forward-delay table are constants of the setup: fields of
 :class:`~politof_node.config.Calibration` (``k0_in_fog``, ``forward_delay_coeffs_m``,
 ``forward_delay_tau_max``); :func:`robust_settings_for` builds the options from a
-calibration and parameter overrides.
+calibration and parameter overrides. A state estimated with the options records them and, as
+its ``k0``, :meth:`RobustSettings.k0_for` (``k0_in_fog`` when set): the descatterer takes k0
+from the state only.
 
 Units: phases [rad], sigma [1/rad of path phase], amplitudes and offsets [DN], depth [m].
 """
