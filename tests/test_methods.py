@@ -99,6 +99,10 @@ def test_cross_frames_one_at_a_time_without_a_capture(caps):
     t.join()
     same(first, again)
     same(m.descatter(frames[1], s1), run_method("robust", caps[1], cal, st))
+    # a method that needs the whole capture says so (not a missing parallel frame)
+    with pytest.raises(ValueError, match="multi-frequency") as e:
+        get_method("muraji2019")(frames[0])
+    assert not isinstance(e.value, NeedsParallelFrame)
     # confidence=False leaves it out and changes nothing else
     lean = m.descatter(frames[0], s0, confidence=False)
     assert lean.confidence is None and np.array_equal(lean.depth, first.depth, equal_nan=True)

@@ -95,6 +95,9 @@ def multi_frequency_frames(ctx: MethodContext):
     """Per-frequency phasors (F, H, W) complex128 [DN], offsets (F, H, W) [DN], saturation
     (H, W) and frequencies (F,) [Hz] of the whole capture; ValueError if it has < 3."""
     cap = ctx.capture
+    if cap is None:
+        raise ValueError("method 'muraji2019' needs a multi-frequency capture; the context "
+                         "holds single frames (one modulation frequency)")
     freqs = cap.frequencies_hz
     if not cap.multi_frequency or len(freqs) < MIN_FREQUENCIES:
         raise ValueError(f"method 'muraji2019' needs a multi-frequency capture (>= "
