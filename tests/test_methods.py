@@ -47,6 +47,8 @@ def test_two_steps_give_what_running_the_method_gives(caps, name):
     out = m.descatter(ctx, state)
     same(out, run_method(name, caps[0], cal, st))
     assert np.isfinite(out.depth).any()
+    if name != "muraji2019":                      # the one method that needs every frequency
+        same(m.descatter(dataclasses.replace(ctx, capture=None), state), out)
     # the state of one pair serves another frame: the same as handing it in the context
     other = make_context(caps[1], cal, st)
     same(m.descatter(other, state), run_method(name, caps[1], cal, st, state=state))
