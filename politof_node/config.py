@@ -66,7 +66,8 @@ class Calibration:
     wiggle_path_m: list = field(default_factory=list)
     wiggle_error_m: list = field(default_factory=list)
     #: amplitude/offset ratio of target light in the foggy chamber, used by the robust
-    #: estimator's eq. (16) instead of k0 (None: k0); calibrated (politof_node.robust.calibrate)
+    #: estimator's eq. (16) instead of k0 (None: k0); calibrated
+    #: (politof_node.calibration.robust_fit)
     k0_in_fog: Optional[float] = None
     #: the robust estimator's forward-scatter delay table: path bias [m]
     #: ``sum_k c_k tau^k`` (coefficients c_1..c_n) of the target path's optical depth tau,
@@ -161,7 +162,7 @@ class Settings:
     read_noise_dn: float = 0.88
     #: depth standard deviation [m] at which confidence is 0.5
     confidence_tolerance_m: float = 0.01
-    #: options of the baselines (politof_node.baselines.common.BaselineOptions), by name
+    #: options of the baselines (politof_node.methods.baselines.common.BaselineOptions), by name
     baselines: dict = field(default_factory=dict)
 
     def __post_init__(self):

@@ -100,6 +100,7 @@ from dataclasses import dataclass, field
 from typing import Set
 
 import numpy as np
+import yaml
 
 from ..config import (ConfigError, from_dict, load_calibration, load_settings, to_dict)
 from ..config import Calibration, Settings
@@ -194,7 +195,7 @@ class ProcessingNode:
         self._robust_summary = ""
         if self.core.robust is not None:
             import dataclasses
-            from ..robust.core import RobustSettings
+            from ..estimator import RobustSettings
             base = RobustSettings()
             self._robust_summary = ", ".join(
                 f"{f.name}={getattr(self.core.robust, f.name)!r}"
@@ -380,6 +381,8 @@ class ProcessingNode:
         m.backscatter_energy_dn = float(s.backscatter_energy)
         m.fmod_hz = float(s.fmod_hz)
         m.phase_model = s.phase_model
+        m.dop_origin = s.dop_origin
+        m.robust_options = yaml.safe_dump(s.robust, sort_keys=True) if s.robust else ""
         m.valid = s.valid
         m.parallel_stamp = o.parallel.header.stamp
         m.cross_stamp = o.cross.header.stamp

@@ -65,7 +65,6 @@ def test_first_pair_equals_core_method(caps):
 @pytest.mark.parametrize("method", ["robust", "robust-box"])
 def test_robust_methods_take_the_cached_path_with_the_same_numbers(caps, method):
     import dataclasses
-    import politof_node.robust  # noqa: F401  (registers the robust methods)
     # a calibration carrying the robust constants: the node must use them like the CLI does
     cal = dataclasses.replace(load_calibration(), k0_in_fog=0.69)
     st = load_settings()
@@ -76,6 +75,7 @@ def test_robust_methods_take_the_cached_path_with_the_same_numbers(caps, method)
     assert [type(o) for o in outs] == [StateOutput, CrossOutput]
     ref = run_method(method, caps[0], cal, st)
     assert outs[0].state.sigma == ref.state.sigma
+    assert outs[0].state.k0 == 0.69               # the published state: the k0 used
     for k in ("depth", "confidence", "amplitude", "flags"):
         assert np.array_equal(outs[1].images[k], getattr(ref, k), equal_nan=True), k
     # the robust estimator is not the plain one on these captures
