@@ -11,6 +11,7 @@ pyserial and pyusb only, never rospy):
 - ``geometry``     pixel rays, fog-start phase phi0, path length to range and depth, point clouds
 - ``estimator``    scattering state from a parallel+cross pair; descattering of a cross frame
 - ``dehaze``       instant dehazing with polarization (second seed paper)
+- ``stream``       the streaming core: pairs parallel and cross frames, keeps the newest state
 - ``sim``          physical simulator of foggy polarimetric captures with ground truth
 - ``devices``      K10CR1 stage (APT) and MLX75027 sensor (USB bridge) drivers and emulators
 - ``baselines``    methods the estimator is compared with

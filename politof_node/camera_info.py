@@ -14,9 +14,9 @@ from typing import Optional, Union
 import numpy as np
 import yaml
 
-from .config import PACKAGE_DIR
+from .config import CONFIG_DIR
 
-DEFAULT_CAMERA_INFO = PACKAGE_DIR / "config" / "camera_info.yaml"
+DEFAULT_CAMERA_INFO = CONFIG_DIR / "camera_info.yaml"
 
 
 @dataclass

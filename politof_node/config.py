@@ -15,8 +15,25 @@ from typing import Optional
 import yaml
 
 PACKAGE_DIR = Path(__file__).resolve().parent.parent
-DEFAULT_CALIBRATION = PACKAGE_DIR / "config" / "calibration.yaml"
-DEFAULT_PROCESSING = PACKAGE_DIR / "config" / "processing.yaml"
+
+
+def _config_dir() -> Path:
+    """``config/`` of the source checkout, or of the install space the package runs from
+    (catkin installs it to PREFIX/lib/python3/dist-packages, config/ to
+    PREFIX/share/politof_node/config)."""
+    src = PACKAGE_DIR / "config"
+    if src.is_dir():
+        return src
+    for d in PACKAGE_DIR.parents:
+        installed = d / "share" / "politof_node" / "config"
+        if installed.is_dir():
+            return installed
+    return src
+
+
+CONFIG_DIR = _config_dir()
+DEFAULT_CALIBRATION = CONFIG_DIR / "calibration.yaml"
+DEFAULT_PROCESSING = CONFIG_DIR / "processing.yaml"
 
 
 class ConfigError(ValueError):

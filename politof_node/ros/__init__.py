@@ -3,9 +3,8 @@
 Modules: ``conversions`` (numpy <-> Image / PointCloud2 / CameraInfo, REP 103/118),
 ``taps`` (PolarTaps encode/decode with validation), ``params`` (rosparam -> config
 dataclasses, in one place), ``latest`` (newest-frame-wins slots), ``diagnostics``
-(rate meters and counters for diagnostic_updater), ``processing`` (the processing core the
-processing node wraps), the node modules ``driver_node``, ``processing_node``,
-``cloud_node``; ``harness`` (a roscore on a free port and roslaunch in a process group, for
+(rate meters and counters for diagnostic_updater), the node modules ``driver_node``,
+``processing_node`` (over :mod:`politof_node.stream`), ``cloud_node``; ``harness`` (a roscore on a free port and roslaunch in a process group, for
 the tests, benchmarks and the main job); ``main_job`` runs the whole system headless.
 
 The generated message and service modules (``politof_node.msg``, ``politof_node.srv``)

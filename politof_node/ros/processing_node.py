@@ -1,6 +1,6 @@
 """processing_node: polarimetric taps in, descattered depth, point cloud and state out.
 
-A thin shell over :class:`politof_node.ros.processing.ProcessingCore` (pairing, scattering
+A thin shell over :class:`politof_node.stream.ProcessingCore` (pairing, scattering
 state, descattering; METHOD.md section 6). The subscriber callback only sorts messages into
 newest-frame-wins slots (one for parallel, one for cross frames,
 :class:`politof_node.ros.latest.LatestSlots`); a worker thread decodes, checks and processes
@@ -104,7 +104,7 @@ from ..config import (ConfigError, from_dict, load_calibration, load_settings, t
 from ..config import Calibration, Settings
 from ..units import sigma_per_m_from_per_rad
 from .diagnostics import OK, WARN, Counts, GcPauses, RateMeter, Window
-from .processing import CrossOutput, ProcessingCore, StateOutput
+from ..stream import CrossOutput, ProcessingCore, StateOutput
 
 
 @dataclass

@@ -19,7 +19,7 @@ from std_msgs.msg import Header
 
 from ..capture import ANGLE_TOLERANCE_DEG, angle_kind
 from .conversions import MalformedImage, camera_dist, camera_K, image_array, image_msg
-from .processing import DecodedTaps
+from ..stream import DecodedTaps
 
 from politof_node.msg import PolarTaps  # noqa: E402  (generated in the catkin devel space)
 

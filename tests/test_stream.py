@@ -1,5 +1,5 @@
-"""The processing node's core without ROS: the same numbers as the core methods, pairing
-rules, determinism and the newest-frame-wins slots."""
+"""The streaming core without ROS: the same numbers as the core methods, pairing rules,
+determinism and the newest-frame-wins slots."""
 import threading
 
 import numpy as np
@@ -8,8 +8,8 @@ import pytest
 from politof_node.config import load_calibration, load_settings
 from politof_node.methods import run_method
 from politof_node.ros.latest import LatestSlots
-from politof_node.ros.processing import (IMAGE_OUTPUTS, CrossOutput, DecodedTaps,
-                                         ProcessingCore, StateOutput)
+from politof_node.stream import (IMAGE_OUTPUTS, CrossOutput, DecodedTaps, ProcessingCore,
+                                 StateOutput)
 from politof_node.sim import World
 
 ALL = set(IMAGE_OUTPUTS) | {"dehazed"}

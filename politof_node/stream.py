@@ -1,5 +1,5 @@
-"""The processing node's core, without ROS: pairs frames, keeps the scattering state,
-descatters every cross frame.
+"""The streaming core (the processing node's, without ROS): pairs frames, keeps the
+scattering state, descatters every cross frame.
 
 Frames arrive one at a time, each a parallel (0 deg) or cross (90 deg) capture
 (:class:`DecodedTaps`). METHOD.md section 6: only sigma needs a parallel frame, so
@@ -45,10 +45,10 @@ from typing import Any, Dict, List, Optional, Set
 
 import numpy as np
 
-from ..config import Calibration, Settings
-from ..estimator import Descatterer, ScatteringState, estimate_state
-from ..geometry import Geometry
-from ..phasor import Frame, PolarizerPair, frame_from_taps
+from .config import Calibration, Settings
+from .estimator import Descatterer, ScatteringState, estimate_state
+from .geometry import Geometry
+from .phasor import Frame, PolarizerPair, frame_from_taps
 
 #: per-cross-frame images the core can compute (the node asks only for subscribed ones)
 IMAGE_OUTPUTS = ("depth", "amplitude", "confidence", "backscatter_amplitude",
@@ -172,8 +172,8 @@ class ProcessingCore:
         #: RobustSettings of a robust method (None: the plain estimator or a registered method)
         self.robust = None
         if method == "robust" or method.startswith("robust-"):
-            from ..robust.core import robust_settings_for
-            from ..robust.registry import VARIANTS
+            from .robust.core import robust_settings_for
+            from .robust.registry import VARIANTS
             if method not in VARIANTS:
                 raise ValueError(f"unknown method {method!r}: robust variants are "
                                  f"{', '.join(VARIANTS)}")
@@ -182,7 +182,7 @@ class ProcessingCore:
             raise ValueError(f"robust options given for method {method!r}: they apply to "
                              "'robust' and its variants only")
         elif method != "polarimetric":
-            from ..methods import get_method
+            from .methods import get_method
             self._method_fn = get_method(method)       # ValueError names the known methods
         #: the cached state + descatterer path (the estimator, plain or robust)
         self.native = method == "polarimetric" or self.robust is not None
@@ -207,7 +207,7 @@ class ProcessingCore:
     def geometry_for(self, f: DecodedTaps) -> Geometry:
         # the core's own rule (politof_node.methods.geometry_for), so that the node and the
         # offline tools always build the same geometry from the same setup
-        from ..methods import geometry_for
+        from .methods import geometry_for
         return geometry_for(_CaptureView(f), self.calib, self.settings, f.fmod_hz)
 
     def _hold(self, f: DecodedTaps) -> _Held:
@@ -224,7 +224,7 @@ class ProcessingCore:
         """(state, descatterer armed with it or None, dehazed image or None); touches no
         attribute the stream uses, so it may run in another thread."""
         if self.robust is not None:
-            from ..robust.core import estimate_state_robust
+            from .robust.core import estimate_state_robust
             st = estimate_state_robust(p.phasors, c.phasors, c.geometry, c.calib, self.settings,
                                        self.robust, stamp=c.frame.stamp)
         else:
@@ -260,7 +260,7 @@ class ProcessingCore:
                            dehazed=dehazed)
 
     def _dehaze(self, p: _Held, c: _Held) -> Optional[np.ndarray]:
-        from ..dehaze import dehaze
+        from .dehaze import dehaze
         try:
             return dehaze(p.phasors.s, c.phasors.s, self.settings.dehaze_P,
                           self.settings.dehaze_A_inf).radiance
@@ -269,7 +269,7 @@ class ProcessingCore:
 
     def _new_descatterer(self, g: Geometry) -> Descatterer:
         if self.robust is not None:
-            from ..robust.core import RobustDescatterer
+            from .robust.core import RobustDescatterer
             return RobustDescatterer(g, self.calib, self.settings, self.robust)
         return Descatterer(g, self.calib, self.settings)
 
@@ -311,8 +311,8 @@ class ProcessingCore:
         return CrossOutput(frame=c.frame, geometry=c.geometry, images=images, state=state)
 
     def _run_method(self, c: _Held, state, img_wants) -> Dict[str, np.ndarray]:
-        from ..capture import Capture
-        from ..methods import MethodContext
+        from .capture import Capture
+        from .methods import MethodContext
         p = self._parallel
         par_ok = p is not None and self._pairable(p, c)
         frames = [c.frame] + ([p.frame] if par_ok else [])
