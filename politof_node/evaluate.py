@@ -16,30 +16,9 @@ from typing import Dict, Iterable, List, Sequence
 
 import numpy as np
 
+from .regions import region_mask
+
 FOG_ORDER = ["none", "thin", "medium", "thick"]
-REGIONS = ("paper", "full")
-
-
-def paper_crop(shape) -> np.ndarray:
-    """(H, W) bool: the seed paper's 380x240 centre crop of a 640x480 frame, scaled to ``shape``.
-
-    The paper evaluates on that crop (its rotation stage occludes the border); so do the
-    tables here unless ``region='full'``.
-    """
-    H, W = shape
-    m = np.zeros((H, W), dtype=bool)
-    h, w = int(round(H * 240 / 480)), int(round(W * 380 / 640))
-    y0, x0 = (H - h) // 2, (W - w) // 2
-    m[y0:y0 + h, x0:x0 + w] = True
-    return m
-
-
-def region_mask(shape, region: str = "paper"):
-    if region == "paper":
-        return paper_crop(shape)
-    if region == "full":
-        return None
-    raise ValueError(f"region: one of {', '.join(REGIONS)}, got {region!r}")
 
 
 @dataclass

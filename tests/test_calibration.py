@@ -5,14 +5,12 @@ determine its constant (docs/CALIBRATION.md states the tolerances measured here)
 Small images (160x120; 320x240 for the board views) keep the file near half a minute.
 """
 import dataclasses
-import re
 
 import numpy as np
 import pytest
 import yaml
 
 from politof_node import cli
-from politof_node.calibration import commands as calibration_commands
 from politof_node.calibration.alpha import calibrate_alpha
 from politof_node.calibration.common import render_updates
 from politof_node.calibration.intrinsics import Board, calibrate_intrinsics
@@ -45,11 +43,7 @@ FLAT_DISTANCES = (0.35, 0.45, 0.55, 0.65, 0.75, 0.85, 0.95)
 
 
 def politof(argv):
-    """``politof ARGV`` through the CLI when ``calibrate`` is registered there, else through
-    the procedure commands' own entry point (same parser, same exit statuses)."""
-    usage = re.search(r"\{([^}]*)\}", cli.build_parser().format_usage())
-    if argv[0] == "calibrate" and "calibrate" not in usage.group(1).split(","):
-        return calibration_commands.main(argv[1:])
+    """``politof ARGV`` in this process."""
     return cli.main(argv)
 
 

@@ -6,7 +6,8 @@ from model_capture import model_capture, step_depth
 from politof_node.capture import save_capture
 from politof_node.cli import main as politof
 from politof_node.config import Calibration, Settings
-from politof_node.evaluate import depth_metrics, evaluate_capture, paper_crop
+from politof_node.evaluate import depth_metrics, evaluate_capture
+from politof_node.regions import paper_crop
 
 
 def test_metrics_on_known_errors():

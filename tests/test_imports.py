@@ -19,8 +19,13 @@ ROOT = Path(__file__).resolve().parents[1] / PKG
 
 #: the core: everything the estimator needs to turn a capture into depth
 CORE = ("estimator", "methods", "geometry", "units", "capture", "config", "phasor", "kernels")
-#: what the core must never reach, directly or through anything it imports
-NOT_FROM_CORE = ("sim", "devices", "ros", "cli", "calibration.commands")
+#: what the core must never reach, directly or through anything it imports: the simulator, the
+#: devices, ROS, the calibration procedures, the scoring and the command line with its
+#: offline tools
+NOT_FROM_CORE = ("sim", "devices", "ros", "calibration", "evaluate", "cli")
+#: what the simulator must never reach: it makes captures, it does not process them
+NOT_FROM_SIM = ("estimator", "methods", "baselines", "robust", "evaluate", "calibration",
+                "devices", "ros", "cli")
 #: ROS Python modules: only politof_node.ros.* may import them
 ROS_MODULES = ("rospy", "rosbag", "roslaunch", "rosgraph", "rostopic", "rosnode", "rosservice",
                "rosparam", "genpy", "genmsg", "std_msgs", "sensor_msgs", "geometry_msgs",
@@ -178,12 +183,36 @@ def test_no_import_cycle(graph):
     assert cyc is None, f"import cycle of {len(cyc) - 1} modules: {describe(graph, cyc)}"
 
 
+def reached(graph, parts, forbidden) -> List[str]:
+    """Import paths from the modules of ``parts`` to any module of ``forbidden``."""
+    start = {m for m in graph if any(in_part(m, p) for p in parts)}
+    assert start, f"no modules of {parts} found"
+    paths = reachable(graph, start)
+    return [describe(graph, paths[m]) for m in sorted(paths)
+            if any(in_part(m, p) for p in forbidden)]
+
+
+def test_the_reach_is_followed_through_every_module(tmp_path):
+    pkg = tmp_path / PKG
+    pkg.mkdir()
+    for name, text in (("__init__", ""), ("units", "from . import capture\n"),
+                       ("capture", "def f():\n    from .sim import world\n"),
+                       ("sim", "")):
+        (pkg / f"{name}.py").write_text(text)
+    g, _ = build_graph(pkg)
+    assert reached(g, ("units",), ("sim",)) == [
+        f"{PKG}.units (line 1) -> {PKG}.capture (line 2) -> {PKG}.sim"]
+    assert reached(g, ("sim",), ("units",)) == []
+
+
 def test_the_core_stands_alone(graph):
-    core = {m for m in graph if any(in_part(m, p) for p in CORE)}
-    assert core, "no core modules found"
-    paths = reachable(graph, core)
-    bad = sorted(m for m in paths if any(in_part(m, p) for p in NOT_FROM_CORE))
-    assert not bad, "the core reaches " + "; ".join(describe(graph, paths[m]) for m in bad)
+    bad = reached(graph, CORE, NOT_FROM_CORE)
+    assert not bad, "the core reaches " + "; ".join(bad)
+
+
+def test_the_simulator_does_not_process(graph):
+    bad = reached(graph, ("sim",), NOT_FROM_SIM)
+    assert not bad, "the simulator reaches " + "; ".join(bad)
 
 
 def test_only_ros_imports_ros():

@@ -17,7 +17,7 @@ from politof_node.sim.fog import backscatter
 from politof_node.sim.mie import DropletCloud, bhmie, mie_phase_matrix, scalar_phase_matrix
 from politof_node.sim.realistic import EFFECTS, RealisticWorld, write_realistic_set
 import politof_node.robust as R
-from politof_node.robust import ablation
+from politof_node.cli import ablation
 from politof_node.robust.calibrate import ForwardDelayTable, RobustCalibration, calibrate
 from politof_node.robust.core import weighted_median
 from politof_node.robust.registry import run_robust

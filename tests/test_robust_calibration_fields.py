@@ -226,7 +226,8 @@ def test_off_with_a_calibration_is_still_the_estimator(thick):
 
 def test_cli_process_and_evaluate_read_the_fields(thick, tmp_path, capsys):
     from politof_node.capture import save_capture
-    from politof_node.evaluate import depth_metrics, paper_crop
+    from politof_node.evaluate import depth_metrics
+    from politof_node.regions import paper_crop
     cap_path = save_capture(tmp_path / "scene00_thick.npz", thick)
     cfg = save_calibration(tmp_path / "cal.yaml", Calibration(k0_in_fog=0.66))
     assert cli.main(["process", str(cap_path), "--out", str(tmp_path / "p"), "--method",

@@ -8,4 +8,4 @@ here="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 # shellcheck disable=SC1091
 source "$here/tools/env.sh"
 cd "$here"
-exec nice -n 19 python -m politof_node.robust.ablation ablation "$@"
+exec nice -n 19 python -m politof_node.cli ablation "$@"

@@ -90,7 +90,7 @@ def calibrate_robust(items: Sequence[Tuple[str, Capture, object]], calib: Calibr
     :class:`Calibration` keys (alpha only if ``fit_alpha``) and whose ``details['robust']`` is
     the :class:`~politof_node.robust.calibrate.RobustCalibration`.
     """
-    from ..evaluate import paper_crop
+    from ..regions import paper_crop
     from ..methods import make_context
     from ..robust.calibrate import calibrate
     from ..robust.core import robust_settings_for

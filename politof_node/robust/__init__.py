@@ -2,8 +2,8 @@
 
 ``core``: :class:`RobustSettings`, the fog-presence test, weighted and truncated sigma,
 :class:`RobustDescatterer`, :func:`robust_settings_for` (the options for a calibration);
-``calibrate``: the forward-scatter delay table and the calibration that produces it;
-``ablation``: the realistic captures, the ablation table and the ``politof`` subcommands.
+``calibrate``: the forward-scatter delay table and the calibration that produces it (the
+ablation and timing tools are in :mod:`politof_node.cli`).
 Importing the package registers the ``robust*`` methods.
 """
 from . import registry  # noqa: F401  (registers the robust methods)

@@ -341,7 +341,7 @@ def mean_cross_rmse_cm(sigma_t: float, scenes: Sequence[int], width: int = 160,
                        crop: bool = True) -> float:
     """Mean over ``scenes`` of the noise-free cross-polarized depth RMSE [cm] against
     :func:`reference_depth`, within the paper's crop, at extinction ``sigma_t`` [1/m]."""
-    from ..evaluate import paper_crop
+    from ..regions import paper_crop
     vals = []
     for s in scenes:
         ref = (references or {}).get(s)

@@ -20,7 +20,7 @@ from typing import Dict, Iterable, Optional, Sequence
 
 import numpy as np
 
-from ..evaluate import paper_crop
+from ..regions import paper_crop
 from ..units import path_m_from_phase_rad
 from .fog import FOGS
 from .geometry import N_SCENES

@@ -24,8 +24,8 @@ from typing import List, Optional
 
 import numpy as np
 
-from .capture import CaptureError, load_capture, save_capture
-from .config import ConfigError, load_calibration, load_settings
+from ..capture import CaptureError, load_capture, save_capture
+from ..config import ConfigError, load_calibration, load_settings
 
 DEFAULT_FOGS = ("thin", "medium", "thick")
 
@@ -50,7 +50,7 @@ def _progress(it, **kw):
 # -- simulate ------------------------------------------------------------------------------
 
 def _simulate_one(scene: int, fog: str, size, angles, fmods, seed: int, noise: bool):
-    from .sim import simulate
+    from ..sim import simulate
     f = fmods[0] if len(fmods) == 1 else np.asarray(fmods)
     return simulate(scene=scene, fog=fog, width=size[0], height=size[1], angles_deg=tuple(angles),
                     fmod_hz=f, seed=seed, noise=noise)
@@ -91,8 +91,8 @@ def _color(depth, lo=None, hi=None):
 def write_outputs(out_dir, cap, out, geometry, dehazed=None) -> List[Path]:
     """Write a method's outputs with file names that say what and in which unit."""
     import cv2
-    from .geometry import write_ply
-    from .units import depth_m_to_mm_u16
+    from ..geometry import write_ply
+    from ..units import depth_m_to_mm_u16
     d = Path(out_dir)
     d.mkdir(parents=True, exist_ok=True)
     written: List[Path] = []
@@ -141,9 +141,9 @@ def write_outputs(out_dir, cap, out, geometry, dehazed=None) -> List[Path]:
 
 
 def cmd_process(a) -> int:
-    from .dehaze import dehaze
-    from .evaluate import depth_metrics
-    from .methods import get_method, make_context
+    from ..dehaze import dehaze
+    from ..evaluate import depth_metrics
+    from ..methods import get_method, make_context
     cal = load_calibration(a.config)
     st = load_settings(a.settings)
     cap = load_capture(a.capture)
@@ -178,7 +178,7 @@ def _capture_paths(inputs) -> List[Path]:
 
 
 def cmd_evaluate(a) -> int:
-    from .evaluate import (evaluate_capture, full_report, plot_depth_and_error,
+    from ..evaluate import (evaluate_capture, full_report, plot_depth_and_error,
                            plot_error_vs_density, summarize, write_results)
     cal = load_calibration(a.config)
     st = load_settings(a.settings)
@@ -206,8 +206,8 @@ def cmd_evaluate(a) -> int:
 # -- demo ----------------------------------------------------------------------------------
 
 def cmd_demo(a) -> int:
-    from .evaluate import evaluate_capture, full_report, plot_depth_and_error, summarize
-    from .methods import make_context, run_method
+    from ..evaluate import evaluate_capture, full_report, plot_depth_and_error, summarize
+    from ..methods import make_context, run_method
     cal = load_calibration(a.config)
     st = load_settings(a.settings)
     out = Path(a.out)
@@ -235,13 +235,13 @@ def cmd_demo(a) -> int:
 # -- bench ---------------------------------------------------------------------------------
 
 def cmd_bench(a) -> int:
-    from .bench import run_bench
+    from .speed import run_bench
     return run_bench(width=a.size[0], height=a.size[1], repeat=a.repeat,
                      adam_pixels=a.adam_pixels, one_core=not a.all_cores)
 
 
 def cmd_methods(a) -> int:
-    from .methods import available_methods
+    from ..methods import available_methods
     for name, desc in available_methods().items():
         print(f"{name:24s} {desc}")
     return 0
@@ -315,24 +315,20 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("methods", help="list the available depth methods")
     p.set_defaults(fn=cmd_methods)
 
-    from .devices.commands import add_commands
+    from ..devices.commands import add_commands
     add_commands(sub)
-    from .calibration.commands import add_commands as add_calibration_commands
+    from .calibrate import add_commands as add_calibration_commands
     add_calibration_commands(sub)
-    from .robust.ablation import add_commands as add_robust_commands
+    from .ablation import add_commands as add_robust_commands
     add_robust_commands(sub)
     return ap
 
 
 def main(argv: Optional[List[str]] = None) -> int:
     args = build_parser().parse_args(argv)
-    from .devices.errors import DeviceError
+    from ..devices.errors import DeviceError
     try:
         return int(args.fn(args) or 0)
     except (CaptureError, ConfigError, ValueError, DeviceError) as e:
         print(f"politof {args.command}: error: {type(e).__name__}: {e}", file=sys.stderr)
         return 2
-
-
-if __name__ == "__main__":
-    sys.exit(main())

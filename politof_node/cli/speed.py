@@ -38,12 +38,12 @@ def _timeit(fn, repeat: int):
 
 def run_bench(width: int = 640, height: int = 480, repeat: int = 50, adam_pixels: int = 2000,
               one_core: bool = True, fog: str = "thick", seed: int = 0) -> int:
-    from . import scattering
-    from .config import load_calibration, load_settings
-    from .estimator import Descatterer, estimate_state, per_pixel_sigma
-    from .methods import make_context
-    from .phasor import frame_from_taps
-    from .sim import simulate
+    from .. import scattering
+    from ..config import load_calibration, load_settings
+    from ..estimator import Descatterer, estimate_state, per_pixel_sigma
+    from ..methods import make_context
+    from ..phasor import frame_from_taps
+    from ..sim import simulate
 
     if one_core and hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})

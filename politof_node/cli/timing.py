@@ -35,8 +35,8 @@ def measure(width: int = 640, height: int = 480, repeat: int = 30,
     from ..estimator import Descatterer, estimate_state
     from ..methods import make_context
     from ..sim import simulate
-    from .calibrate import ForwardDelayTable
-    from .core import RobustDescatterer, RobustSettings, estimate_state_robust
+    from ..robust.calibrate import ForwardDelayTable
+    from ..robust.core import RobustDescatterer, RobustSettings, estimate_state_robust
     if one_core and hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
     threads = cv2.getNumThreads()

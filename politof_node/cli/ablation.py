@@ -28,9 +28,9 @@ import numpy as np
 
 from ..capture import load_capture
 from ..config import Calibration, Settings, load_calibration, load_settings, paper_settings
-from ..evaluate import paper_crop
-from .calibrate import RobustCalibration, calibrate
-from .core import RobustSettings
+from ..regions import paper_crop
+from ..robust.calibrate import RobustCalibration, calibrate
+from ..robust.core import RobustSettings
 
 EVAL_SCENES = tuple(range(6))
 CALIBRATION_SCENES = (6, 7, 8, 9)
@@ -152,7 +152,7 @@ def run_row(row: Row, rc: Optional[RobustCalibration], cap, calib: Calibration,
             settings: Settings):
     """The row's depth [m] (H, W) and confidence on one capture."""
     from ..methods import get_method, make_context
-    from .registry import run_robust
+    from ..robust.registry import run_robust
     cal, st = _setup(row, calib, settings)
     if row.kind == "cross":
         out = get_method("cross")(make_context(cap, cal, st))
@@ -373,10 +373,3 @@ def add_commands(sub) -> None:
                         "delay table are written (created from --config; other keys kept)")
     p.set_defaults(fn=cmd_ablation)
 
-
-if __name__ == "__main__":       # python -m politof_node.robust.ablation ...
-    import argparse
-    ap = argparse.ArgumentParser(prog="politof")
-    add_commands(ap.add_subparsers(dest="command", required=True))
-    args = ap.parse_args()
-    sys.exit(args.fn(args))

@@ -20,11 +20,11 @@ from __future__ import annotations
 
 import sys
 from pathlib import Path
-from typing import List, Optional
+from typing import List
 
 from ..capture import CaptureError, load_capture
 from ..config import ConfigError
-from .common import Result, load_base, update_calibration_file
+from ..calibration.common import Result, load_base, update_calibration_file
 
 
 def _floats(text: str) -> List[float]:
@@ -55,7 +55,7 @@ def _finish(a, result: Result) -> int:
 
 def cmd_intrinsics(a) -> int:
     from ..camera_info import save_camera_info
-    from .intrinsics import Board, calibrate_intrinsics
+    from ..calibration.intrinsics import Board, calibrate_intrinsics
     out = Path(a.out)
     if out.exists():
         import yaml
@@ -85,7 +85,7 @@ def cmd_intrinsics(a) -> int:
 
 
 def cmd_phase(a) -> int:
-    from .phase import calibrate_phase
+    from ..calibration.phase import calibrate_phase
     calib = load_base(a.out, a.config)
     r = calibrate_phase(_captures(a.captures), calib, a.distances, wiggle=not a.no_wiggle,
                         wiggle_step_m=a.wiggle_step, fmod_hz=a.fmod)
@@ -93,7 +93,7 @@ def cmd_phase(a) -> int:
 
 
 def cmd_light_offset(a) -> int:
-    from .light_offset import calibrate_light_offset
+    from ..calibration.light_offset import calibrate_light_offset
     calib = load_base(a.out, a.config)
     r = calibrate_light_offset(_captures(a.captures), calib, a.distances, fit_z=a.fit_z,
                                fit_tilt=not a.no_tilt, fmod_hz=a.fmod)
@@ -101,13 +101,13 @@ def cmd_light_offset(a) -> int:
 
 
 def cmd_k0(a) -> int:
-    from .k0 import calibrate_k0
+    from ..calibration.k0 import calibrate_k0
     calib = load_base(a.out, a.config)
     return _finish(a, calibrate_k0(_captures(a.captures), calib, min_snr=a.min_snr))
 
 
 def cmd_fog_geometry(a) -> int:
-    from .fog_geometry import calibrate_fog_geometry
+    from ..calibration.fog_geometry import calibrate_fog_geometry
     calib = load_base(a.out, a.config)
     sc = load_capture(a.start_capture) if a.start_capture else None
     ec = load_capture(a.end_capture) if a.end_capture else None
@@ -116,7 +116,7 @@ def cmd_fog_geometry(a) -> int:
 
 
 def cmd_alpha(a) -> int:
-    from .alpha import calibrate_alpha
+    from ..calibration.alpha import calibrate_alpha
     calib = load_base(a.out, a.config)
     leak = 0.0 if a.extinction_ratio is None else 1.0 / a.extinction_ratio
     r = calibrate_alpha(_captures(a.captures), _captures(a.reference), calib, a.distances,
@@ -125,7 +125,7 @@ def cmd_alpha(a) -> int:
 
 
 def cmd_polarizer_zero(a) -> int:
-    from .polarizer_zero import calibrate_polarizer_zero
+    from ..calibration.polarizer_zero import calibrate_polarizer_zero
     calib = load_base(a.out, a.config)
     r = calibrate_polarizer_zero(_captures(a.captures), calib, a.capture_zero)
     return _finish(a, r)
@@ -144,8 +144,9 @@ def _capture_files(paths) -> List[Path]:
 
 def cmd_robust(a) -> int:
     from ..config import load_settings
-    from .common import CalibrationError
-    from .robust import PROCEDURE, calibrate_robust, load_reference, realistic_set_reference
+    from ..calibration.common import CalibrationError
+    from ..calibration.robust import (PROCEDURE, calibrate_robust, load_reference,
+                                      realistic_set_reference)
     if len(a.k0_range) != 2 or not a.k0_range[0] < a.k0_range[1]:
         raise CalibrationError(PROCEDURE, f"--k0-range: two values LO,HI with LO < HI, got "
                                           f"{a.k0_range}")
@@ -295,18 +296,3 @@ def add_commands(sub) -> None:
     q.add_argument("--verbose", action="store_true", help="print the fit's steps")
     q.set_defaults(fn=cmd_robust)
 
-
-def main(argv: Optional[List[str]] = None) -> int:
-    """``python -m politof_node.calibration PROCEDURE ...``: the same as ``politof calibrate``
-    (errors in one line, exit status 2)."""
-    import argparse
-    from ..devices.errors import DeviceError
-    ap = argparse.ArgumentParser(prog="politof")
-    sub = ap.add_subparsers(dest="command", required=True)
-    add_commands(sub)
-    args = ap.parse_args(["calibrate"] + list(sys.argv[1:] if argv is None else argv))
-    try:
-        return int(args.fn(args) or 0)
-    except (CaptureError, ConfigError, ValueError, DeviceError) as e:
-        print(f"politof calibrate: error: {type(e).__name__}: {e}", file=sys.stderr)
-        return 2
