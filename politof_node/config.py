@@ -230,20 +230,21 @@ def _read_yaml(path) -> dict:
     return data
 
 
-def load_calibration(path=None) -> Calibration:
-    path = DEFAULT_CALIBRATION if path is None else path
+def _load(cls, path):
     try:
-        return from_dict(Calibration, _read_yaml(path))
+        return from_dict(cls, _read_yaml(path))
     except ConfigError as e:
         raise ConfigError(f"{path}: {e}") from None
+
+
+def load_calibration(path=None) -> Calibration:
+    """The calibration in YAML file ``path`` (default config/calibration.yaml)."""
+    return _load(Calibration, DEFAULT_CALIBRATION if path is None else path)
 
 
 def load_settings(path=None) -> Settings:
-    path = DEFAULT_PROCESSING if path is None else path
-    try:
-        return from_dict(Settings, _read_yaml(path))
-    except ConfigError as e:
-        raise ConfigError(f"{path}: {e}") from None
+    """The estimator settings in YAML file ``path`` (default config/processing.yaml)."""
+    return _load(Settings, DEFAULT_PROCESSING if path is None else path)
 
 
 def save_calibration(path, calib: Calibration, header: str = "") -> Path:

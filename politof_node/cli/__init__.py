@@ -26,17 +26,9 @@ import numpy as np
 
 from ..capture import CaptureError, load_capture, save_capture
 from ..config import ConfigError, load_calibration, load_settings
+from .args import capture_files, float_list, size_wxh
 
 DEFAULT_FOGS = ("thin", "medium", "thick")
-
-
-def _floats(text: str) -> List[float]:
-    return [float(x) for x in text.split(",") if x.strip()]
-
-
-def _size(text: str):
-    w, h = text.lower().split("x")
-    return int(w), int(h)
 
 
 def _progress(it, **kw):
@@ -167,16 +159,6 @@ def cmd_process(a) -> int:
 
 # -- evaluate ------------------------------------------------------------------------------
 
-def _capture_paths(inputs) -> List[Path]:
-    paths: List[Path] = []
-    for x in inputs:
-        p = Path(x)
-        paths.extend(sorted(p.glob("*.npz")) if p.is_dir() else [p])
-    if not paths:
-        raise CaptureError(f"no .npz captures in {', '.join(map(str, inputs))}")
-    return paths
-
-
 def cmd_evaluate(a) -> int:
     from ..evaluate import (evaluate_capture, full_report, plot_depth_and_error,
                            plot_error_vs_density, summarize, write_results)
@@ -186,7 +168,7 @@ def cmd_evaluate(a) -> int:
     fig_dir = out / "figures"
     fig_dir.mkdir(parents=True, exist_ok=True)
     rows = []
-    for p in _progress(_capture_paths(a.captures), desc="evaluate", unit="capture"):
+    for p in _progress(capture_files(a.captures), desc="evaluate", unit="capture"):
         cap = load_capture(p)
         r, depths = evaluate_capture(cap, p.stem, a.methods, cal, st, keep_depth=True,
                                      region=a.region)
@@ -258,9 +240,9 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--settings", default=None, help="estimator YAML (default config/processing.yaml)")
 
     def sim_args(p):
-        p.add_argument("--size", type=_size, default=(640, 480), help="WxH (default 640x480)")
-        p.add_argument("--angles", type=_floats, default=[90.0, 0.0], help="polarizer angles [deg]")
-        p.add_argument("--fmod", type=_floats, default=[80e6],
+        p.add_argument("--size", type=size_wxh, default=(640, 480), help="WxH (default 640x480)")
+        p.add_argument("--angles", type=float_list, default=[90.0, 0.0], help="polarizer angles [deg]")
+        p.add_argument("--fmod", type=float_list, default=[80e6],
                        help="modulation frequency [Hz], comma list for a multi-frequency capture")
         p.add_argument("--seed", type=int, default=0)
         p.add_argument("--no-noise", action="store_true", help="noiseless sensor")
@@ -299,13 +281,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="out/demo")
     p.add_argument("--scene", type=int, default=0)
     p.add_argument("--fogs", type=lambda s: s.split(","), default=list(DEFAULT_FOGS))
-    p.add_argument("--size", type=_size, default=(640, 480))
+    p.add_argument("--size", type=size_wxh, default=(640, 480))
     p.add_argument("--seed", type=int, default=0)
     common_config(p)
     p.set_defaults(fn=cmd_demo)
 
     p = sub.add_parser("bench", help="speed of the estimator at VGA on one core")
-    p.add_argument("--size", type=_size, default=(640, 480))
+    p.add_argument("--size", type=size_wxh, default=(640, 480))
     p.add_argument("--repeat", type=int, default=50)
     p.add_argument("--adam-pixels", type=int, default=2000,
                    help="pixels on which the table and Adam sigma fits are timed side by side")

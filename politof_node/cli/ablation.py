@@ -18,7 +18,6 @@ paper's centre crop against the depth the camera measures without fog, mean over
 from __future__ import annotations
 
 import dataclasses
-import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -31,6 +30,7 @@ from ..config import Calibration, Settings, load_calibration, load_settings, pap
 from ..regions import paper_crop
 from ..robust.calibrate import RobustCalibration, calibrate
 from ..robust.core import RobustSettings
+from .args import size_wxh
 
 EVAL_SCENES = tuple(range(6))
 CALIBRATION_SCENES = (6, 7, 8, 9)
@@ -281,11 +281,6 @@ def write_into_doc(doc, text: str) -> Path:
 
 # -- politof subcommands --------------------------------------------------------------------
 
-def _size(text: str):
-    w, h = text.lower().split("x")
-    return int(w), int(h)
-
-
 def ensure_sets(out: Path, size, photons: int, log=print):
     """Simulate the evaluation and calibration sets into ``out/eval`` and ``out/calibration``
     unless every file is there."""
@@ -353,7 +348,7 @@ def add_commands(sub) -> None:
     p.add_argument("--scenes", type=int, default=6)
     p.add_argument("--scene-list", type=lambda s: [int(x) for x in s.split(",")], default=None)
     p.add_argument("--fogs", type=lambda s: s.split(","), default=list(FOGS))
-    p.add_argument("--size", type=_size, default=(320, 240))
+    p.add_argument("--size", type=size_wxh, default=(320, 240))
     p.add_argument("--photons", type=int, default=1_000_000)
     p.add_argument("--seed", type=int, default=0)
     p.set_defaults(fn=cmd_realistic_set)
@@ -361,7 +356,7 @@ def add_commands(sub) -> None:
     p = sub.add_parser("ablation", help="what each robust-estimator option buys on realistic "
                                         "captures (docs/REALISTIC_FOG.md)")
     p.add_argument("--out", default="out/ablation", help="captures and results directory")
-    p.add_argument("--size", type=_size, default=(320, 240))
+    p.add_argument("--size", type=size_wxh, default=(320, 240))
     p.add_argument("--photons", type=int, default=1_000_000)
     p.add_argument("--doc", default=str(PACKAGE_DIR / "docs" / "REALISTIC_FOG.md"),
                    help="document whose ablation block is rewritten ('' for none)")

@@ -20,25 +20,15 @@ from __future__ import annotations
 
 import sys
 from pathlib import Path
-from typing import List
 
-from ..capture import CaptureError, load_capture
-from ..config import ConfigError
 from ..calibration.common import Result, load_base, update_calibration_file
-
-
-def _floats(text: str) -> List[float]:
-    return [float(x) for x in text.split(",") if x.strip()]
-
-
-def _pair(text: str):
-    a, b = text.lower().split("x")
-    return int(a), int(b)
+from ..capture import load_capture
+from .args import capture_files, float_list, size_wxh
 
 
 def _captures(paths) -> list:
     """Captures from files and directories (every ``*.npz`` in a directory, sorted)."""
-    return [load_capture(p) for p in _capture_files(paths)]
+    return [load_capture(p) for p in capture_files(paths)]
 
 
 def _finish(a, result: Result) -> int:
@@ -131,17 +121,6 @@ def cmd_polarizer_zero(a) -> int:
     return _finish(a, r)
 
 
-def _capture_files(paths) -> List[Path]:
-    """The capture files named: files as they are, directories as their ``*.npz``, sorted."""
-    files: List[Path] = []
-    for x in paths:
-        p = Path(x)
-        files.extend(sorted(p.glob("*.npz")) if p.is_dir() else [p])
-    if not files:
-        raise CaptureError(f"no .npz captures in {', '.join(map(str, paths))}")
-    return files
-
-
 def cmd_robust(a) -> int:
     from ..config import load_settings
     from ..calibration.common import CalibrationError
@@ -152,7 +131,7 @@ def cmd_robust(a) -> int:
                                           f"{a.k0_range}")
     calib = load_base(a.out, a.config)
     settings = load_settings(a.settings)
-    files = _capture_files(a.captures)
+    files = capture_files(a.captures)
     if a.reference:
         refs = [Path(r) for r in a.reference]
         if len(refs) != len(files):
@@ -191,7 +170,7 @@ def add_commands(sub) -> None:
         q.add_argument("--dry-run", action="store_true", help="measure and print, write nothing")
 
     def flat(q):
-        q.add_argument("--distances", type=_floats, default=None,
+        q.add_argument("--distances", type=float_list, default=None,
                        help="board distance per capture [m] along the optical axis (default: "
                             "the captures' meta target_distance_m)")
         q.add_argument("--fmod", type=float, default=None,
@@ -201,7 +180,7 @@ def add_commands(sub) -> None:
                                             "-> camera_info YAML")
     common(q, out_help="camera_info YAML to write (e.g. config/camera_info.yaml)")
     q.add_argument("--board", choices=["checkerboard", "charuco"], default="checkerboard")
-    q.add_argument("--squares", type=_pair, default=(9, 7),
+    q.add_argument("--squares", type=size_wxh, default=(9, 7),
                    help="squares COLSxROWS (default 9x7: 8x6 inner corners)")
     q.add_argument("--square", type=float, default=0.03, help="square side [m]")
     q.add_argument("--marker", type=float, default=None, help="ChArUco marker side [m]")
@@ -256,7 +235,7 @@ def add_commands(sub) -> None:
     common(q)
     q.add_argument("--reference", nargs="+", required=True,
                    help="captures without fog, one per fog capture, same order")
-    q.add_argument("--distances", type=_floats, default=None,
+    q.add_argument("--distances", type=float_list, default=None,
                    help="board distance per capture pair [m] (default: metadata, else measured)")
     q.add_argument("--extinction-ratio", type=float, default=None,
                    help="the detector polarizer's extinction ratio (default: ignore its leak)")
@@ -287,9 +266,9 @@ def add_commands(sub) -> None:
     q.add_argument("--no-k0", action="store_true", help="no k0_in_fog (eq. (16) uses k0)")
     q.add_argument("--no-delay", action="store_true", help="no forward-delay table")
     q.add_argument("--degree", type=int, default=2, help="delay polynomial degree (default 2)")
-    q.add_argument("--k0-range", type=_floats, default=[0.60, 0.72],
+    q.add_argument("--k0-range", type=float_list, default=[0.60, 0.72],
                    help="interval searched for k0_in_fog (default 0.60,0.72)")
-    q.add_argument("--alphas", type=_floats, default=[0.2, 0.4, 0.6, 0.8],
+    q.add_argument("--alphas", type=float_list, default=[0.2, 0.4, 0.6, 0.8],
                    help="alpha grid (default 0.2,0.4,0.6,0.8)")
     q.add_argument("--save-robust", default=None,
                    help="also save the fit as a RobustCalibration YAML (with its RMSE figures)")

@@ -315,13 +315,7 @@ class MonteCarloResult:
         k = np.minimum(t.astype(np.intp), nr - 1)
         frac = t - k
         cv, cu = self._pixel_coords()
-        BV, BU = tabs[0].shape[:2]
-        v0 = np.clip(np.floor(cv).astype(np.intp), 0, BV - 1)
-        u0 = np.clip(np.floor(cu).astype(np.intp), 0, BU - 1)
-        v1 = np.minimum(v0 + 1, BV - 1)
-        u1 = np.minimum(u0 + 1, BU - 1)
-        fv = np.clip(cv - v0, 0.0, 1.0)
-        fu = np.clip(cu - u0, 0.0, 1.0)
+        v0, u0, v1, u1, fv, fu = _bilinear_corners(tabs[0].shape[:2], cv, cu)
         out = []
         for T in tabs:
             cum = np.concatenate([np.zeros(T.shape[:2] + (1,), T.dtype), np.cumsum(T, axis=2)],
@@ -378,15 +372,23 @@ class MonteCarloResult:
         return E, Ez
 
 
-def _bilinear(img, v, u):
-    """Bilinear samples of ``img`` (BV, BU) at fractional block coordinates, clamped."""
-    BV, BU = img.shape
+def _bilinear_corners(shape, v, u):
+    """(v0, u0, v1, u1, fv, fu): the four neighbouring cells of a (BV, BU) block grid
+    around fractional block coordinates ``v``, ``u`` and the weights of the upper ones,
+    clamped to the grid."""
+    BV, BU = shape
     v0 = np.clip(np.floor(v).astype(np.intp), 0, BV - 1)
     u0 = np.clip(np.floor(u).astype(np.intp), 0, BU - 1)
     v1 = np.minimum(v0 + 1, BV - 1)
     u1 = np.minimum(u0 + 1, BU - 1)
     fv = np.clip(v - v0, 0.0, 1.0)
     fu = np.clip(u - u0, 0.0, 1.0)
+    return v0, u0, v1, u1, fv, fu
+
+
+def _bilinear(img, v, u):
+    """Bilinear samples of ``img`` (BV, BU) at fractional block coordinates, clamped."""
+    v0, u0, v1, u1, fv, fu = _bilinear_corners(img.shape, v, u)
     img = img.astype(np.float64)
     return ((1 - fv) * ((1 - fu) * img[v0, u0] + fu * img[v0, u1])
             + fv * ((1 - fu) * img[v1, u0] + fu * img[v1, u1]))
