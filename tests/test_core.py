@@ -16,6 +16,7 @@ from politof_node.geometry import Geometry, read_ply, write_ply
 def test_core_import_leaves_rospy_out():
     code = ("import sys, politof_node, politof_node.estimator, politof_node.methods, "
             "politof_node.sim, politof_node.cli, politof_node.evaluate, politof_node.cli.speed, "
+            "politof_node.stream, "
             "politof_node.devices.apt, politof_node.devices.stage, "
             "politof_node.devices.stage_emulator, politof_node.devices.sensor, "
             "politof_node.devices.usb_emulator, politof_node.devices.sequencer, "
