@@ -6,14 +6,12 @@ Frames arrive one at a time, each a parallel (0 deg) or cross (90 deg) capture
 
 - a parallel frame is paired with the newest cross frame (or, if none is usable, with the
   next one) and gives a new :class:`~politof_node.estimator.ScatteringState`;
-- every cross frame is descattered with the newest state, by a
-  :class:`~politof_node.estimator.Descatterer` cached per geometry and re-armed only when the
-  state changes; a cross frame that arrives before any state is held (newest only) and
-  descattered as soon as the first state exists, so the first pair's cross frame gets its
-  own pair's state.
+- every cross frame is descattered with the newest state; a cross frame that arrives before
+  any state is held (newest only) and descattered as soon as the first state exists, so the
+  first pair's cross frame gets its own pair's state.
 
 A new state costs several times a cross frame (the state, then per-pixel psi and R for a
-fresh :class:`~politof_node.estimator.Descatterer`), so it need not hold up the stream:
+descatterer armed with it), so it need not hold up the stream:
 with ``state_lag_s`` > 0 it takes effect for the cross frames stamped at least
 ``state_lag_s`` after the pair's newer frame (and always for the pair's own cross frame,
 and for any frame when there is no older state to use); until then cross frames are
@@ -28,14 +26,15 @@ Each parallel frame is used once. A pair is refused when the two frames differ i
 The order of results depends only on the order of the frames, so the same frames (a bag)
 give bit-identical outputs.
 
-``method`` ``'robust'`` or one of its ``robust-*`` variants (docs/REALISTIC_FOG.md) takes the
-same cached path with :class:`~politof_node.estimator.RobustDescatterer` and
-:func:`~politof_node.estimator.estimate_state_robust`; its options are the variant's, then
-``robust`` (a dict of :class:`~politof_node.estimator.RobustSettings` fields), and its
-calibrated constants (``k0_in_fog``, the forward-delay table) the calibration's.
-Any other ``method`` runs a registered method
-(:func:`politof_node.methods.get_method`) on each cross frame with the newest parallel frame
-and state in its :class:`~politof_node.methods.MethodContext`.
+Every method (:func:`politof_node.methods.get_method`, with its ``options``) runs through
+the same two steps of :class:`~politof_node.methods.Method`: ``estimate`` a state when a pair
+completes (and ``prepare`` its per-state work, in the ``executor`` when there is one), then
+``descatter`` each cross frame with the newest state and the newest pairable parallel frame.
+A method whose ``needs_state`` is set (the estimator and its robust variants) holds cross
+frames until the first state exists unless ``publish_without_state``; a method without states
+(``estimate`` gives None) publishes none. A method that raises
+:class:`~politof_node.methods.NeedsParallelFrame` has its cross frame held until a parallel
+frame comes; any other exception is a fault and reaches the caller.
 """
 from __future__ import annotations
 
@@ -46,9 +45,9 @@ from typing import Any, Dict, List, Optional, Set
 import numpy as np
 
 from .config import Calibration, Settings
-from .estimator import Descatterer, ScatteringState, estimate_state
+from .estimator import ScatteringState
 from .geometry import Geometry
-from .methods import NeedsParallelFrame
+from .methods import MethodContext, MethodOutput, NeedsParallelFrame, geometry_for, get_method
 from .phasor import Frame, PolarizerPair, frame_from_taps
 
 #: per-cross-frame images the core can compute (the node asks only for subscribed ones)
@@ -90,18 +89,6 @@ class DecodedTaps:
         return tuple(self.ambient.shape)
 
 
-class _CaptureView:
-    """The attributes of a :class:`politof_node.capture.Capture` that describe its setup,
-    taken from a decoded message (no taps copied)."""
-
-    def __init__(self, f: DecodedTaps):
-        self.K = f.K
-        self.dist = f.dist
-        self.shape = f.shape
-        self.light_offset_m = f.light_offset_m
-        self.frequencies_hz = np.array([f.fmod_hz])
-
-
 @dataclass
 class CrossOutput:
     """Results of one cross frame: ``images`` name -> (H, W) array (only those asked for:
@@ -130,8 +117,8 @@ class StateOutput:
 @dataclass
 class _PendingState:
     """A pair whose state is being computed (``result``: a Future, or the finished
-    ``(state, descatterer, dehazed)`` when computed in line); it takes effect for frames
-    stamped at or after ``effective``."""
+    ``(state, dehazed)`` when computed in line); it takes effect for frames stamped at or
+    after ``effective``."""
 
     parallel: "_Held"
     cross: "_Held"
@@ -148,18 +135,22 @@ class _Held:
     used: bool = False          # a parallel frame: already paired; a cross frame: output
 
 
+
+
 class ProcessingCore:
     """Stateful pairing + descattering (see the module docstring).
 
     ``process(frame, wants)`` returns the outputs the frame triggers, in order: zero or one
     :class:`StateOutput` then zero or one :class:`CrossOutput`. ``wants`` is the set of
     image names (:data:`IMAGE_OUTPUTS`) plus ``'dehazed'`` someone listens to; an empty set
-    still keeps the state current but skips descattering.
+    still keeps the state current but skips descattering. ``options`` go to the method
+    (:func:`~politof_node.methods.get_method`: the robust variants take
+    :class:`~politof_node.estimator.RobustSettings` fields, other methods none).
     """
 
     def __init__(self, calib: Calibration, settings: Settings, method: str = "polarimetric",
                  max_pair_gap_s: float = 60.0, publish_without_state: bool = False,
-                 state_lag_s: float = 0.0, executor=None, robust: Optional[dict] = None):
+                 state_lag_s: float = 0.0, executor=None, options: Optional[dict] = None):
         if not state_lag_s >= 0:
             raise ValueError(f"state_lag_s: must be >= 0, got {state_lag_s}")
         self.state_lag_s = float(state_lag_s)
@@ -167,31 +158,16 @@ class ProcessingCore:
         self._pending: Optional[_PendingState] = None
         self.calib = calib
         self.settings = settings
-        self.method = method
+        #: the method, with its own caches (ValueError names the known ones)
+        self.method = get_method(method, options)
+        #: the robust options the method runs with (None: not a robust method)
+        self.robust = self.method.robust_options(calib)
         self.max_pair_gap_s = float(max_pair_gap_s)
         self.publish_without_state = bool(publish_without_state)
-        #: RobustSettings of a robust method (None: the plain estimator or a registered method)
-        self.robust = None
-        if method == "robust" or method.startswith("robust-"):
-            from .estimator import robust_settings_for
-            from .methods.robust import VARIANTS
-            if method not in VARIANTS:
-                raise ValueError(f"unknown method {method!r}: robust variants are "
-                                 f"{', '.join(VARIANTS)}")
-            self.robust = robust_settings_for(calib, {**VARIANTS[method][1], **(robust or {})})
-        elif robust:
-            raise ValueError(f"robust options given for method {method!r}: they apply to "
-                             "'robust' and its variants only")
-        elif method != "polarimetric":
-            from .methods import get_method
-            self._method_fn = get_method(method)       # ValueError names the known methods
-        #: the cached state + descatterer path (the estimator, plain or robust)
-        self.native = method == "polarimetric" or self.robust is not None
         self.state: Optional[ScatteringState] = None
         self._state_geometry: Optional[Geometry] = None
         self._parallel: Optional[_Held] = None
         self._cross: Optional[_Held] = None
-        self._descatterers: Dict[int, Descatterer] = {}
         self.counts = {"pairs": 0, "cross_out": 0, "pairs_refused": 0, "held_dropped": 0}
 
     # -- per-frame setup ---------------------------------------------------------------------
@@ -206,10 +182,9 @@ class ProcessingCore:
         return dataclasses.replace(self.calib, **changes) if changes else self.calib
 
     def geometry_for(self, f: DecodedTaps) -> Geometry:
-        # the core's own rule (politof_node.methods.geometry_for), so that the node and the
-        # offline tools always build the same geometry from the same setup
-        from .methods import geometry_for
-        return geometry_for(_CaptureView(f), self.calib, self.settings, f.fmod_hz)
+        # the core's own rule, so that the node and the offline tools always build the same
+        # geometry from the same setup
+        return geometry_for(f, self.calib, self.settings, f.fmod_hz)
 
     def _hold(self, f: DecodedTaps) -> _Held:
         cal = self._calib_for(f)
@@ -220,22 +195,22 @@ class ProcessingCore:
         return (p.geometry is c.geometry
                 and abs(p.frame.stamp - c.frame.stamp) <= self.max_pair_gap_s)
 
+    def _context(self, c: _Held, parallel: Optional[_Held],
+                 state: Optional[ScatteringState]) -> MethodContext:
+        """The method's view of cross frame ``c`` (frames one at a time: no capture)."""
+        pair = PolarizerPair(parallel=parallel.phasors if parallel is not None else None,
+                             cross=c.phasors)
+        return MethodContext(capture=None, pair=pair, geometry=c.geometry, calib=c.calib,
+                             settings=self.settings, state=state, stamp=c.frame.stamp)
+
     # -- the state -------------------------------------------------------------------------
     def _compute_state(self, p: _Held, c: _Held, want_dehazed: bool):
-        """(state, descatterer armed with it or None, dehazed image or None); touches no
-        attribute the stream uses, so it may run in another thread."""
-        if self.robust is not None:
-            from .estimator import estimate_state_robust
-            st = estimate_state_robust(p.phasors, c.phasors, c.geometry, c.calib, self.settings,
-                                       self.robust, stamp=c.frame.stamp)
-        else:
-            st = estimate_state(p.phasors, c.phasors, c.geometry, c.calib, self.settings,
-                                stamp=c.frame.stamp)
-        d = None
-        if self.native:
-            d = self._new_descatterer(c.geometry)
-            d.set_state(st)
-        return st, d, (self._dehaze(p, c) if want_dehazed else None)
+        """(state or None, dehazed image or None), the method prepared for the state; touches
+        no attribute the stream uses, so it may run in another thread."""
+        ctx = self._context(c, p, None)
+        st = self.method.estimate(ctx)
+        self.method.prepare(ctx, st)
+        return st, (self._dehaze(p, c) if want_dehazed else None)
 
     def _start_pair(self, p: _Held, c: _Held, wants: Set[str]) -> None:
         p.used = True
@@ -246,19 +221,19 @@ class ProcessingCore:
                                       effective=max(p.frame.stamp, c.frame.stamp)
                                       + self.state_lag_s)
 
-    def _adopt(self) -> StateOutput:
-        """Make the pending state the current one (waiting for it if need be)."""
+    def _adopt(self) -> List[StateOutput]:
+        """Make the pending state the current one (waiting for it if need be); its output,
+        none for a method without states."""
         job, self._pending = self._pending, None
         res = job.result
-        st, d, dehazed = res.result() if hasattr(res, "result") else res
-        g = job.cross.geometry
-        self.state = st
-        self._state_geometry = g
-        if d is not None:
-            self._descatterers = {id(g): d}
+        st, dehazed = res.result() if hasattr(res, "result") else res
         self.counts["pairs"] += 1
-        return StateOutput(state=st, parallel=job.parallel.frame, cross=job.cross.frame,
-                           dehazed=dehazed)
+        if st is None:
+            return []
+        self.state = st
+        self._state_geometry = job.cross.geometry
+        return [StateOutput(state=st, parallel=job.parallel.frame, cross=job.cross.frame,
+                            dehazed=dehazed)]
 
     def _dehaze(self, p: _Held, c: _Held) -> Optional[np.ndarray]:
         from .dehaze import dehaze
@@ -268,67 +243,28 @@ class ProcessingCore:
         except ValueError:
             return None
 
-    def _new_descatterer(self, g: Geometry) -> Descatterer:
-        if self.robust is not None:
-            from .estimator import RobustDescatterer
-            return RobustDescatterer(g, self.calib, self.settings, self.robust)
-        return Descatterer(g, self.calib, self.settings)
-
-    def _descatterer(self, g: Geometry) -> Descatterer:
-        d = self._descatterers.get(id(g))
-        if d is None or d.geometry is not g:
-            d = self._new_descatterer(g)
-            self._descatterers = {id(g): d}              # one geometry at a time
-            d.set_state(self.state if self._state_geometry is g else None)
-        elif d.state is not self.state and self._state_geometry is g:
-            d.set_state(self.state)
-        return d
-
     def _has_state_for(self, g: Geometry) -> bool:
         return self.state is not None and self._state_geometry is g
 
     # -- outputs ---------------------------------------------------------------------------
     def _cross_output(self, c: _Held, wants: Set[str]) -> Optional[CrossOutput]:
-        c.used = True
-        self.counts["cross_out"] += 1
+        """The outputs of cross frame ``c``; None (the frame stays held) when the method
+        needs a parallel frame that has not come yet."""
         img_wants = [k for k in IMAGE_OUTPUTS if k in wants]
         state = self.state if self._has_state_for(c.geometry) else None
-        if not img_wants:
-            return CrossOutput(frame=c.frame, geometry=c.geometry, images={}, state=state)
-        if self.native:
-            d = self._descatterer(c.geometry)
-            # Descatterer.descatter needs the frame's own calibration only for saturation,
-            # which frame_from_taps already applied
-            res = d.descatter(c.phasors, confidence="confidence" in img_wants)
-            images = {k: getattr(res, k) for k in img_wants}
-        else:
+        images: Dict[str, np.ndarray] = {}
+        if img_wants:
+            p = self._parallel
+            ctx = self._context(c, p if p is not None and self._pairable(p, c) else None,
+                                state)
             try:
-                images = self._run_method(c, state, img_wants)
+                out = self.method.descatter(ctx, state, confidence="confidence" in img_wants)
             except NeedsParallelFrame:
-                # the method needs a parallel frame that has not come yet: hold the frame
-                c.used = False
-                self.counts["cross_out"] -= 1
                 return None
+            images = _images(out, img_wants)
+        c.used = True
+        self.counts["cross_out"] += 1
         return CrossOutput(frame=c.frame, geometry=c.geometry, images=images, state=state)
-
-    def _run_method(self, c: _Held, state, img_wants) -> Dict[str, np.ndarray]:
-        from .capture import Capture
-        from .methods import MethodContext
-        p = self._parallel
-        par_ok = p is not None and self._pairable(p, c)
-        frames = [c.frame] + ([p.frame] if par_ok else [])
-        cap = Capture(taps=np.stack([f.taps for f in frames]).astype(np.float32),
-                      ambient=np.stack([f.ambient for f in frames]).astype(np.float32),
-                      angles_deg=np.array([90.0, 0.0][: len(frames)]), fmod_hz=c.frame.fmod_hz,
-                      K=c.frame.K, light_offset_m=c.frame.light_offset_m, dist=c.frame.dist)
-        pair = PolarizerPair(parallel=p.phasors if par_ok else None, cross=c.phasors)
-        out = self._method_fn(MethodContext(capture=cap, pair=pair, geometry=c.geometry,
-                                            calib=c.calib, settings=self.settings, state=state))
-        images = {"depth": out.depth, "amplitude": out.amplitude,
-                  "confidence": out.confidence, "flags": out.flags,
-                  "backscatter_amplitude": out.images.get("backscatter_amplitude"),
-                  "backscatter_phase": out.images.get("backscatter_phase")}
-        return {k: np.asarray(v) for k, v in images.items() if k in img_wants and v is not None}
 
     # -- entry point -----------------------------------------------------------------------
     def process(self, f: DecodedTaps, wants: Set[str]) -> List[Any]:
@@ -336,16 +272,16 @@ class ProcessingCore:
         out: List[Any] = []
         h = self._hold(f)
         if self._pending is not None and f.stamp >= self._pending.effective:
-            out.append(self._adopt())
+            out.extend(self._adopt())
         if f.kind == "parallel":
             self._parallel = h
             c = self._cross
             if c is not None and self._pairable(h, c):
                 if self._pending is not None:            # one pair at a time, in order
-                    out.append(self._adopt())
+                    out.extend(self._adopt())
                 self._start_pair(h, c, wants)
                 if not c.used or f.stamp >= self._pending.effective:
-                    out.append(self._adopt())
+                    out.extend(self._adopt())
                 if not c.used:
                     co = self._cross_output(c, wants)
                     if co is not None:
@@ -363,14 +299,22 @@ class ProcessingCore:
             # the parallel frame came first (a bag starting on it, or the 'list' mode order):
             # this frame is the pair's own cross frame and gets the pair's state
             if self._pending is not None:
-                out.append(self._adopt())
+                out.extend(self._adopt())
             self._start_pair(p, h, wants)
-            out.append(self._adopt())
+            out.extend(self._adopt())
         if self._pending is not None and not self._has_state_for(h.geometry):
-            out.append(self._adopt())                    # no older state to use meanwhile
+            out.extend(self._adopt())                    # no older state to use meanwhile
         if (self._has_state_for(h.geometry) or self.publish_without_state
-                or not self.native):
+                or not self.method.needs_state):
             co = self._cross_output(h, wants)
             if co is not None:
                 out.append(co)
         return out
+
+
+def _images(out: MethodOutput, wants: List[str]) -> Dict[str, np.ndarray]:
+    """The images of a method's output that are asked for (and that it gives)."""
+    found = {"depth": out.depth, "amplitude": out.amplitude, "confidence": out.confidence,
+             "flags": out.flags, "backscatter_amplitude": out.images.get("backscatter_amplitude"),
+             "backscatter_phase": out.images.get("backscatter_phase")}
+    return {k: np.asarray(found[k]) for k in wants if found[k] is not None}

@@ -356,7 +356,7 @@ def test_every_method_runs_through_politof_evaluate(tmp_path, capsys):
     assert {"polarimetric", "pdi", "treibitz_schechner", "zhang2022", "fujimura2020",
             "muraji2019", "dehaze"} <= set(methods)
     # and the paired table puts each of them beside the estimator on their shared pixels
-    from politof_node.methods.baselines import report
+    from politof_node.cli import report
     assert report.main([str(tmp_path / "caps"), "--out", str(tmp_path / "paired.md")]) == 0
     paired = (tmp_path / "paired.md").read_text()
     assert all(f"| {m} |" in paired for m in methods if m != "polarimetric")

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from politof_node.config import load_calibration, load_settings
-from politof_node.methods import run_method
+from politof_node.methods import Method, NeedsParallelFrame, registry, run_method
 from politof_node.ros.latest import LatestSlots
 from politof_node.stream import (IMAGE_OUTPUTS, CrossOutput, DecodedTaps, ProcessingCore,
                                  StateOutput)
@@ -69,7 +69,7 @@ def test_robust_methods_take_the_cached_path_with_the_same_numbers(caps, method)
     cal = dataclasses.replace(load_calibration(), k0_in_fog=0.69)
     st = load_settings()
     core = ProcessingCore(cal, st, method=method)
-    assert core.native and core.robust.k0_in_fog == 0.69
+    assert core.robust.k0_in_fog == 0.69
     fr = stream(caps[:2])
     outs = [o for f in fr[:2] for o in core.process(f, ALL)]
     assert [type(o) for o in outs] == [StateOutput, CrossOutput]
@@ -87,13 +87,14 @@ def test_robust_methods_take_the_cached_path_with_the_same_numbers(caps, method)
 
 def test_robust_options_are_checked():
     with pytest.raises(ValueError, match="robust options"):
-        ProcessingCore(load_calibration(), load_settings(), robust={"fog_test": False})
+        ProcessingCore(load_calibration(), load_settings(), options={"fog_test": False})
     with pytest.raises(Exception, match="nonesuch"):
         ProcessingCore(load_calibration(), load_settings(), method="robust",
-                       robust={"nonesuch": 1})
+                       options={"nonesuch": 1})
     core = ProcessingCore(load_calibration(), load_settings(), method="robust",
-                          robust={"regularization": "box"})
+                          options={"regularization": "box"})
     assert core.robust.regularization == "box"
+    assert ProcessingCore(load_calibration(), load_settings()).robust is None
 
 
 def test_every_cross_uses_newest_state(caps):
@@ -197,3 +198,58 @@ def test_latest_slots_keep_kinds_apart():
     s.put("cross", 3)
     t.join()
     assert got == [("cross", 3)]
+
+
+class _Faulty(Method):
+    """A method whose descattering raises ``error`` (a stateless one, like ``cross``)."""
+
+    def __init__(self, error):
+        super().__init__("faulty", "raises on every cross frame")
+        self.error = error
+
+    def descatter(self, ctx, state, confidence=True):
+        raise self.error
+
+
+@pytest.fixture
+def faulty(monkeypatch):
+    """Registers method 'faulty' for one test: ``faulty(error)`` sets what it raises."""
+    holder = {}
+    monkeypatch.setitem(registry.FACTORIES, "faulty", lambda options: _Faulty(holder["e"]))
+
+    def make(error):
+        holder["e"] = error
+        return ProcessingCore(load_calibration(), load_settings(), method="faulty")
+    return make
+
+
+def test_a_method_waiting_for_a_parallel_frame_holds_the_cross_frame(caps, faulty):
+    core = faulty(NeedsParallelFrame("faulty"))
+    cross, par = stream(caps[:1])
+    assert core.process(cross, ALL) == [] and core.counts["cross_out"] == 0
+    assert not core._cross.used                                 # held, not dropped
+
+
+def test_a_plain_value_error_of_a_method_is_a_fault_not_waiting(caps, faulty):
+    # a bug in a method (here: a ValueError that is not NeedsParallelFrame) must reach the
+    # caller, which counts and logs it, instead of passing for "waiting for a parallel frame"
+    core = faulty(ValueError("operands could not be broadcast together"))
+    cross, par = stream(caps[:1])
+    with pytest.raises(ValueError, match="broadcast"):
+        core.process(cross, ALL)
+    with pytest.raises(ValueError, match="broadcast"):
+        core.process(par, ALL)                                  # the held frame, again
+    assert core.counts["cross_out"] == 0
+
+
+def test_methods_that_need_the_parallel_frame_get_it(caps):
+    # conventional ToF sums both frames: the cross frame waits for the parallel one, then
+    # gives what the method gives on the whole capture
+    cal, st = load_calibration(), load_settings()
+    core = ProcessingCore(cal, st, method="conventional")
+    cross, par = stream(caps[:1])
+    assert core.process(cross, {"depth"}) == []
+    outs = core.process(par, {"depth"})
+    assert [type(o) for o in outs] == [CrossOutput] and outs[0].state is None
+    ref = run_method("conventional", caps[0], cal, st)
+    assert np.array_equal(outs[0].images["depth"], ref.depth, equal_nan=True)

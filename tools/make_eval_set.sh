@@ -23,4 +23,4 @@ politof simulate-set --out "$data" --scenes 6 --fogs thin,medium,thick --size "$
   --fmod 40e6,50e6,60e6,70e6,80e6 --seed 0
 politof evaluate "$data" --out "$out" --methods "$methods"
 # every method against the estimator on the pixels both give depth on
-python -m politof_node.baselines.report "$data" --out "$out/paired.md" --methods "$methods"
+python -m politof_node.cli.report "$data" --out "$out/paired.md" --methods "$methods"

@@ -44,6 +44,7 @@ class EstimatorMethod(Method):
     """
 
     _KEEP = 2
+    needs_state = True
 
     def __init__(self, name: str, description: str):
         super().__init__(name, description)

@@ -79,11 +79,20 @@ class MethodOutput:
 
 class Method:
     """A depth method in two steps (module docstring). ``name`` and ``description`` as
-    registered."""
+    registered; ``needs_state``: :meth:`descatter` gives the method's answer only with a state
+    of :meth:`estimate` (without one, a stand-in such as plain ToF), so a streaming core
+    holds cross frames until the first state exists."""
+
+    needs_state = False
 
     def __init__(self, name: str, description: str):
         self.name = name
         self.description = description
+
+    def robust_options(self, calib: Calibration):
+        """The robust estimator options the method runs with for ``calib``
+        (:class:`~politof_node.estimator.RobustSettings`; None: it has none)."""
+        return None
 
     def estimate(self, ctx: MethodContext) -> Optional[ScatteringState]:
         """The scattering state of the context's pair (stamped ``ctx.stamp``), or None for a
@@ -116,6 +125,7 @@ class FunctionMethod(Method):
         super().__init__(name, description)
         self.fn = fn
         self.estimate_fn = estimate_fn
+        self.needs_state = estimate_fn is not None
 
     def estimate(self, ctx: MethodContext) -> Optional[ScatteringState]:
         return None if self.estimate_fn is None else self.estimate_fn(ctx)

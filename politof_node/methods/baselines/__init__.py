@@ -14,6 +14,6 @@ module                             methods                 family
 ``dehaze_depth``                   ``dehaze``              instant dehazing (seed 001) on offsets
 =================================  ======================  ======================================
 
-``report`` (not a method) puts every method beside the estimator on the pixels both give depth
-on: ``python -m politof_node.methods.baselines.report DIR``.
+The paired report (not a method) puts every method beside the estimator on the pixels both
+give depth on: ``python -m politof_node.cli.report DIR``.
 """

@@ -6,7 +6,7 @@ take for background) then looks better than one that answers everywhere. This ta
 reference (default: the estimator, ``polarimetric``) on exactly the same pixels as each other
 method, so the two columns of a cell differ only by the method.
 
-    python -m politof_node.baselines.report data/eval --out out/eval/paired.md \\
+    python -m politof_node.cli.report data/eval --out out/eval/paired.md \\
         [--reference polarimetric] [--methods cross,pdi,...]
 
 Per density, figures are means over captures of the per-capture RMSE [cm] on the shared pixels
@@ -21,19 +21,17 @@ from typing import List, Optional, Sequence
 
 import numpy as np
 
-from ...capture import load_capture
-from ...config import load_calibration, load_settings
-from ...evaluate import FOG_ORDER
-from ..registry import available_methods, get_method, make_context
+from ..capture import load_capture
+from ..config import load_calibration, load_settings
+from ..evaluate import FOG_ORDER
+from ..methods import available_methods, get_method, make_context
+from ..regions import region_mask
 
 
 def _region(shape, region: str):
     """The scoring region of ``politof evaluate`` (the seed paper's centre crop by default)."""
-    from ... import evaluate
-    if hasattr(evaluate, "region_mask"):
-        m = evaluate.region_mask(shape, region)
-        return np.ones(shape, bool) if m is None else np.asarray(m, bool)
-    return np.ones(shape, bool)
+    m = region_mask(shape, region)
+    return np.ones(shape, bool) if m is None else np.asarray(m, bool)
 
 
 def paired_rows(cap, name: str, methods: Sequence[str], reference: str, calib, settings,
@@ -89,7 +87,7 @@ def paired_table(rows, reference: str) -> str:
 
 
 def main(argv: Optional[List[str]] = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m politof_node.baselines.report",
+    ap = argparse.ArgumentParser(prog="python -m politof_node.cli.report",
                                  description=__doc__.split("\n\n")[0])
     ap.add_argument("captures", help="directory of .npz captures with depth_gt")
     ap.add_argument("--out", help="write the Markdown table here (default: print only)")
