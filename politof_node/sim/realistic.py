@@ -41,7 +41,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass, field
-from typing import Dict, FrozenSet, Iterable, Optional, Sequence, Union
+from typing import Dict, FrozenSet, Iterable, List, Optional, Sequence, Union
 
 import numpy as np
 
@@ -187,12 +187,8 @@ class RealisticWorld(World):
         return self._mc
 
     # -- expected light ---------------------------------------------------------------------
-    def _compute_frequencies_locked(self, freqs: Sequence[float]):
+    def _compute_phasors(self, freqs: List[float], v, r_a, r_b):
         # self.fog is rf.fast_fog("truncate" in effects): the same slab and truncation
-        setup = self._backscatter_setup(freqs)
-        if setup is None:
-            return
-        freqs, v, r_a, r_b = setup
         H, W = self.shape
         rf = self.realistic_fog
         med = rf.medium()

@@ -34,7 +34,7 @@ import math
 import threading
 from collections import OrderedDict
 from dataclasses import dataclass
-from typing import Dict, Optional, Sequence, Union
+from typing import Dict, List, Optional, Sequence, Union
 
 import numpy as np
 
@@ -397,9 +397,13 @@ class World:
 
     def _compute_frequencies_locked(self, freqs: Sequence[float]):
         setup = self._backscatter_setup(freqs)
-        if setup is None:
-            return
-        freqs, v, r_a, r_b = setup
+        if setup is not None:
+            self._compute_phasors(*setup)
+
+    def _compute_phasors(self, freqs: List[float], v, r_a, r_b):
+        """The expected phasors at the new frequencies ``freqs`` [Hz] into ``self._phasors``,
+        from the rays ``v`` (N, 3) and the ranges [m] (N,) where the fog along them begins
+        (``r_a``) and ends (``r_b``)."""
         H, W = self.shape
         fog = self.fog
         bs = backscatter(v, r_a, r_b, self.camera.light_offset_m, fog, freqs,
