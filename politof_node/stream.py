@@ -32,7 +32,7 @@ completes (and ``prepare`` its per-state work, in the ``executor`` when there is
 ``descatter`` each cross frame with the newest state and the newest pairable parallel frame.
 A method whose ``needs_state`` is set (the estimator and its robust variants) holds cross
 frames until the first state exists unless ``publish_without_state``; a method without states
-(``estimate`` gives None) publishes none. A method that raises
+(``estimate`` gives None) gives no :class:`StateOutput`. A method that raises
 :class:`~politof_node.methods.NeedsParallelFrame` has its cross frame held until a parallel
 frame comes; any other exception is a fault and reaches the caller.
 """
