@@ -45,6 +45,7 @@ from typing import Any, Dict, List, Optional, Set
 import numpy as np
 
 from .config import Calibration, Settings
+from .dehaze import dehaze
 from .estimator import ScatteringState
 from .geometry import Geometry
 from .methods import MethodContext, MethodOutput, NeedsParallelFrame, geometry_for, get_method
@@ -236,7 +237,6 @@ class ProcessingCore:
                             dehazed=dehazed)]
 
     def _dehaze(self, p: _Held, c: _Held) -> Optional[np.ndarray]:
-        from .dehaze import dehaze
         try:
             return dehaze(p.phasors.s, c.phasors.s, self.settings.dehaze_P,
                           self.settings.dehaze_A_inf).radiance

@@ -29,8 +29,11 @@ NOT_FROM_SIM = ("estimator", "methods", "baselines", "robust", "evaluate", "cali
 #: ROS Python modules: only politof_node.ros.* may import them
 ROS_MODULES = ("rospy", "rosbag", "roslaunch", "rosgraph", "rostopic", "rosnode", "rosservice",
                "rosparam", "genpy", "genmsg", "std_msgs", "sensor_msgs", "geometry_msgs",
-               "diagnostic_msgs", "diagnostic_updater", "tf2_ros", "tf2_msgs",
-               "dynamic_reconfigure", "message_filters", "catkin")
+               "diagnostic_msgs", "diagnostic_updater", "tf2_ros", "tf2_msgs", "tf",
+               "dynamic_reconfigure", "message_filters", "actionlib", "cv_bridge", "rospkg",
+               "roslib", "catkin", f"{PKG}.msg", f"{PKG}.srv")
+#: the package's generated message and service modules (in the catkin devel space)
+GENERATED = (f"{PKG}.msg", f"{PKG}.srv")
 
 
 def module_name(path: Path, root: Path) -> str:
@@ -96,9 +99,13 @@ def build_graph(root: Path = ROOT):
             if target.split(".")[0] != PKG:
                 external[m].setdefault(target.split(".")[0], line)
                 continue
+            generated = [g for g in GENERATED if target == g or target.startswith(g + ".")]
+            if generated:
+                external[m].setdefault(generated[0], line)
+                continue
             t = resolve(target, modules)
             if t is None:
-                continue                    # generated modules (politof_node.msg, .srv)
+                continue
             for dep in ancestors(t) + [t]:
                 if dep not in own:
                     graph[m].setdefault(dep, line)
@@ -168,12 +175,12 @@ def test_the_reader_sees_every_kind_of_import(tmp_path):
     (pkg / "a.py").write_text("def f():\n    from .sub.b import g\n    return g\n")
     (pkg / "sub" / "__init__.py").write_text("from . import b\n")
     (pkg / "sub" / "b.py").write_text("from ..a import f\ndef g():\n    import politof_node.c\n")
-    (pkg / "c.py").write_text("import numpy\n")
+    (pkg / "c.py").write_text("import numpy\nfrom politof_node.msg import PolarTaps\n")
     g, ext = build_graph(pkg)
     assert g[f"{PKG}.a"] == {f"{PKG}.sub": 2, f"{PKG}.sub.b": 2}
     assert g[f"{PKG}.sub.b"] == {f"{PKG}.a": 1, f"{PKG}.c": 3}
     assert g[f"{PKG}.sub"] == {f"{PKG}.sub.b": 1}
-    assert ext[f"{PKG}.c"] == {"numpy": 1}
+    assert ext[f"{PKG}.c"] == {"numpy": 1, f"{PKG}.msg": 2}
     cyc = find_cycle(g)
     assert cyc is not None and cyc[0] == cyc[-1] and f"{PKG}.a" in cyc
 
