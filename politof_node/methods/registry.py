@@ -79,19 +79,19 @@ class MethodOutput:
 
 class Method:
     """A depth method in two steps (module docstring). ``name`` and ``description`` as
-    registered; ``needs_state``: :meth:`descatter` gives the method's answer only with a state
-    of :meth:`estimate` (without one, a stand-in such as plain ToF), so a streaming core
-    holds cross frames until the first state exists."""
+    registered."""
 
-    needs_state = False
+    #: whether :meth:`descatter` is the method only with a state (without one it gives
+    #: plain cross-polarized ToF): a streaming core then waits for the first state
+    needs_state: bool = False
 
     def __init__(self, name: str, description: str):
         self.name = name
         self.description = description
 
     def robust_options(self, calib: Calibration):
-        """The robust estimator options the method runs with for ``calib``
-        (:class:`~politof_node.estimator.RobustSettings`; None: it has none)."""
+        """The :class:`~politof_node.estimator.RobustSettings` the method runs with for
+        ``calib`` (None: not the robust estimator)."""
         return None
 
     def estimate(self, ctx: MethodContext) -> Optional[ScatteringState]:
@@ -125,7 +125,6 @@ class FunctionMethod(Method):
         super().__init__(name, description)
         self.fn = fn
         self.estimate_fn = estimate_fn
-        self.needs_state = estimate_fn is not None
 
     def estimate(self, ctx: MethodContext) -> Optional[ScatteringState]:
         return None if self.estimate_fn is None else self.estimate_fn(ctx)
