@@ -32,15 +32,19 @@ def test_timing_log_and_gc_freeze(master, tmp_path):
                 processing_node_config=str(cfg_path)) as launch:
         pub = rospy.Publisher(f"/{NS}/taps", PolarTaps, queue_size=50)
         assert wait_connections(pub, 1, 60), launch.output()[-2000:]
+        assert wait_connections(depth.sub, 1, 60), launch.output()[-2000:]
         t0 = rospy.Time.now()
-        n = 0
-        for k in range(4):                        # 4 pairs: 8 frames, 4 of them cross
+        # 5 pairs: 10 frames, 5 of them cross. The first pair is sent alone: the node's first
+        # frame loads its kernels, and frames arriving meanwhile would be dropped (newest
+        # frame wins), which is right for the node but not what this test is about
+        for k in range(5):
             for m in capture_msgs(cap, t0 + rospy.Duration(0.5 * k), seq_id=2 * k):
                 m.header.stamp = rospy.Time.now()
                 pub.publish(m)
-                n += 1
                 time.sleep(0.2)
-        assert depth.wait(4, 30), launch.output()[-3000:]
+            if k == 0:
+                assert len(depth.wait(1, 60)) == 1, launch.output()[-3000:]
+        assert len(depth.wait(5, 30)) == 5, launch.output()[-3000:]
 
         def frozen(m):
             v = diagnostic_values(m, f"{NS}/processing: processing")
@@ -49,7 +53,7 @@ def test_timing_log_and_gc_freeze(master, tmp_path):
     lines = log.read_text().splitlines()
     assert lines[0] == TIMING_HEADER
     rows = np.array([[float(x) for x in ln.split(",")] for ln in lines[1:]])
-    assert len(rows) == len(depth.msgs) >= 4
+    assert len(rows) == len(depth.msgs) == 5
     # each frame's timeline runs forward: stamp <= callback <= ... <= published
     assert np.all(np.diff(rows[:, 1:], axis=1) >= 0), rows
     stamps = {m.header.stamp.to_sec() for m in depth.msgs}
