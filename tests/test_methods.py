@@ -47,6 +47,8 @@ def test_two_steps_give_what_running_the_method_gives(caps, name):
     out = m.descatter(ctx, state)
     same(out, run_method(name, caps[0], cal, st))
     assert np.isfinite(out.depth).any()
+    if name != "muraji2019":                      # the one method that needs every frequency
+        same(m.descatter(dataclasses.replace(ctx, capture=None), state), out)
     # the state of one pair serves another frame: the same as handing it in the context
     other = make_context(caps[1], cal, st)
     same(m.descatter(other, state), run_method(name, caps[1], cal, st, state=state))
@@ -99,6 +101,10 @@ def test_cross_frames_one_at_a_time_without_a_capture(caps):
     t.join()
     same(first, again)
     same(m.descatter(frames[1], s1), run_method("robust", caps[1], cal, st))
+    # a method that needs the whole capture says so (not a missing parallel frame)
+    with pytest.raises(ValueError, match="multi-frequency") as e:
+        get_method("muraji2019")(frames[0])
+    assert not isinstance(e.value, NeedsParallelFrame)
     # confidence=False leaves it out and changes nothing else
     lean = m.descatter(frames[0], s0, confidence=False)
     assert lean.confidence is None and np.array_equal(lean.depth, first.depth, equal_nan=True)
