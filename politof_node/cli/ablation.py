@@ -4,9 +4,10 @@
 the realistic simulator (:mod:`politof_node.sim.realistic`): evaluation scenes 0-5 and
 calibration scenes 6-9, each at none / thin / medium / thick, with the paper-protocol reference
 of every scene; calibrates every estimator configuration on the calibration scenes
-(:func:`politof_node.calibration.robust_fit.calibrate`: alpha, and where the configuration has them,
-k0_in_fog and the forward-delay table); evaluates every configuration on the evaluation
-scenes; and writes the tables into docs/REALISTIC_FOG.md between the ablation markers.
+(:func:`politof_node.calibration.robust_fit.calibrate`: alpha, and where the configuration
+has them, k0_in_fog and the forward-delay table); evaluates every configuration on the
+evaluation scenes; and writes the tables into docs/REALISTIC_FOG.md between the ablation
+markers.
 
 Rows (:data:`ROWS`): conventional cross-polarized ToF, the seed paper's estimator, the
 project's defaults, then each option added in turn (cumulative) up to the robust defaults,
@@ -18,7 +19,6 @@ paper's centre crop against the depth the camera measures without fog, mean over
 from __future__ import annotations
 
 import dataclasses
-import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -28,9 +28,10 @@ import numpy as np
 
 from ..capture import load_capture
 from ..config import Calibration, Settings, load_calibration, load_settings, paper_settings
-from ..evaluate import paper_crop
+from ..regions import paper_crop
 from ..calibration.robust_fit import RobustCalibration, calibrate
 from ..estimator import RobustSettings
+from .args import size_wxh
 
 EVAL_SCENES = tuple(range(6))
 CALIBRATION_SCENES = (6, 7, 8, 9)
@@ -281,11 +282,6 @@ def write_into_doc(doc, text: str) -> Path:
 
 # -- politof subcommands --------------------------------------------------------------------
 
-def _size(text: str):
-    w, h = text.lower().split("x")
-    return int(w), int(h)
-
-
 def ensure_sets(out: Path, size, photons: int, log=print):
     """Simulate the evaluation and calibration sets into ``out/eval`` and ``out/calibration``
     unless every file is there."""
@@ -353,7 +349,7 @@ def add_commands(sub) -> None:
     p.add_argument("--scenes", type=int, default=6)
     p.add_argument("--scene-list", type=lambda s: [int(x) for x in s.split(",")], default=None)
     p.add_argument("--fogs", type=lambda s: s.split(","), default=list(FOGS))
-    p.add_argument("--size", type=_size, default=(320, 240))
+    p.add_argument("--size", type=size_wxh, default=(320, 240))
     p.add_argument("--photons", type=int, default=1_000_000)
     p.add_argument("--seed", type=int, default=0)
     p.set_defaults(fn=cmd_realistic_set)
@@ -361,7 +357,7 @@ def add_commands(sub) -> None:
     p = sub.add_parser("ablation", help="what each robust-estimator option buys on realistic "
                                         "captures (docs/REALISTIC_FOG.md)")
     p.add_argument("--out", default="out/ablation", help="captures and results directory")
-    p.add_argument("--size", type=_size, default=(320, 240))
+    p.add_argument("--size", type=size_wxh, default=(320, 240))
     p.add_argument("--photons", type=int, default=1_000_000)
     p.add_argument("--doc", default=str(PACKAGE_DIR / "docs" / "REALISTIC_FOG.md"),
                    help="document whose ablation block is rewritten ('' for none)")
@@ -373,10 +369,3 @@ def add_commands(sub) -> None:
                         "delay table are written (created from --config; other keys kept)")
     p.set_defaults(fn=cmd_ablation)
 
-
-if __name__ == "__main__":       # python -m politof_node.robust.ablation ...
-    import argparse
-    ap = argparse.ArgumentParser(prog="politof")
-    add_commands(ap.add_subparsers(dest="command", required=True))
-    args = ap.parse_args()
-    sys.exit(args.fn(args))
