@@ -10,7 +10,6 @@ stage's move bound in the driver.
 import io
 import json
 import os
-import re
 import shutil
 import struct
 import subprocess
@@ -22,7 +21,6 @@ import numpy as np
 import pytest
 import yaml
 
-from politof_node import cli
 from politof_node.capture import (MAX_MEMBER_BYTES, Capture, CaptureError, load_capture,
                                   save_capture)
 from politof_node.config import (BACKUP_SUFFIX, DEFAULT_CALIBRATION, Calibration, ConfigError,
@@ -32,22 +30,9 @@ from politof_node.config import (BACKUP_SUFFIX, DEFAULT_CALIBRATION, Calibration
 ROOT = Path(__file__).resolve().parent.parent
 
 
-def _calibrate_argv():
-    """How ``politof calibrate`` is reached: through the CLI when it registers it, else the
-    procedures' own entry point (same parser, same exit statuses)."""
-    usage = re.search(r"\{([^}]*)\}", cli.build_parser().format_usage())
-    if "calibrate" in usage.group(1).split(","):
-        return ["-m", "politof_node.cli", "calibrate"]
-    return ["-m", "politof_node.calibration"]
-
-
-CALIBRATE = _calibrate_argv()
-
-
 def run(argv, cwd, env=None, timeout=180):
-    """``politof ARGV`` in a subprocess (``argv[0] == 'calibrate'`` goes to the procedures)."""
-    args = (CALIBRATE + list(argv[1:]) if argv[0] == "calibrate"
-            else ["-m", "politof_node.cli", *argv])
+    """``politof ARGV`` in a subprocess."""
+    args = ["-m", "politof_node.cli", *argv]
     e = dict(os.environ)
     e["PYTHONPATH"] = os.pathsep.join([str(ROOT)] + [p for p in [e.get("PYTHONPATH")] if p])
     e.update(env or {})
@@ -341,9 +326,6 @@ FORK_RUNNER = r"""
 import json, os, sys, traceback
 from politof_node import cli
 cli.build_parser()
-calibrate_in_cli = %(calibrate_in_cli)r
-if not calibrate_in_cli:
-    from politof_node.calibration import commands as calibration_commands
 results = []
 for job in json.loads(sys.stdin.read()):
     sys.stdout.flush()
@@ -357,10 +339,7 @@ for job in json.loads(sys.stdin.read()):
             os.close(f)
         argv = job["argv"]
         try:
-            if argv[0] == "calibrate" and not calibrate_in_cli:
-                code = calibration_commands.main(argv[1:])
-            else:
-                code = cli.main(argv)
+            code = cli.main(argv)
         except SystemExit as e:
             code = e.code if isinstance(e.code, int) else (0 if e.code is None else 1)
         except BaseException:
@@ -390,8 +369,7 @@ def corpus(tmp_path_factory, shared):
                      "stderr": str(logs / f"{name}.err")})
     e = dict(os.environ)
     e["PYTHONPATH"] = os.pathsep.join([str(ROOT)] + [p for p in [e.get("PYTHONPATH")] if p])
-    code = FORK_RUNNER % {"calibrate_in_cli": CALIBRATE[1] == "politof_node.cli"}
-    r = subprocess.run([sys.executable, "-c", code], input=json.dumps(jobs), text=True,
+    r = subprocess.run([sys.executable, "-c", FORK_RUNNER], input=json.dumps(jobs), text=True,
                        capture_output=True, env=e, cwd=str(ROOT), timeout=900)
     assert r.returncode == 0, r.stderr[-3000:]
     statuses = json.loads(r.stdout.splitlines()[-1])

@@ -23,25 +23,15 @@ from __future__ import annotations
 
 import sys
 from pathlib import Path
-from typing import List, Optional
 
-from ..capture import CaptureError, load_capture
-from ..config import ConfigError
-from .common import CalibrationError, Result, load_base, update_calibration_file
-
-
-def _floats(text: str) -> List[float]:
-    return [float(x) for x in text.split(",") if x.strip()]
-
-
-def _pair(text: str):
-    a, b = text.lower().split("x")
-    return int(a), int(b)
+from ..calibration.common import CalibrationError, Result, load_base, update_calibration_file
+from ..capture import load_capture
+from .args import capture_files, float_list, size_wxh
 
 
 def _captures(paths) -> list:
     """Captures from files and directories (every ``*.npz`` in a directory, sorted)."""
-    return [load_capture(p) for p in _capture_files(paths)]
+    return [load_capture(p) for p in capture_files(paths)]
 
 
 def _report(result: Result) -> None:
@@ -69,7 +59,7 @@ def _finish(a, result: Result) -> int:
 
 def cmd_intrinsics(a) -> int:
     from ..camera_info import save_camera_info
-    from .intrinsics import Board, calibrate_intrinsics
+    from ..calibration.intrinsics import Board, calibrate_intrinsics
     out = Path(a.out)
     if out.exists():
         import yaml
@@ -99,7 +89,7 @@ def cmd_intrinsics(a) -> int:
 
 
 def cmd_phase(a) -> int:
-    from .phase import calibrate_phase
+    from ..calibration.phase import calibrate_phase
     calib = load_base(a.out, a.config)
     r = calibrate_phase(_captures(a.captures), calib, a.distances, wiggle=not a.no_wiggle,
                         wiggle_step_m=a.wiggle_step, fmod_hz=a.fmod)
@@ -107,7 +97,7 @@ def cmd_phase(a) -> int:
 
 
 def cmd_light_offset(a) -> int:
-    from .light_offset import calibrate_light_offset
+    from ..calibration.light_offset import calibrate_light_offset
     calib = load_base(a.out, a.config)
     r = calibrate_light_offset(_captures(a.captures), calib, a.distances, fit_z=a.fit_z,
                                fit_tilt=not a.no_tilt, fmod_hz=a.fmod)
@@ -115,13 +105,13 @@ def cmd_light_offset(a) -> int:
 
 
 def cmd_k0(a) -> int:
-    from .k0 import calibrate_k0
+    from ..calibration.k0 import calibrate_k0
     calib = load_base(a.out, a.config)
     return _finish(a, calibrate_k0(_captures(a.captures), calib, min_snr=a.min_snr))
 
 
 def cmd_fog_geometry(a) -> int:
-    from .fog_geometry import calibrate_fog_geometry
+    from ..calibration.fog_geometry import calibrate_fog_geometry
     calib = load_base(a.out, a.config)
     sc = load_capture(a.start_capture) if a.start_capture else None
     ec = load_capture(a.end_capture) if a.end_capture else None
@@ -130,7 +120,7 @@ def cmd_fog_geometry(a) -> int:
 
 
 def cmd_alpha(a) -> int:
-    from .alpha import calibrate_alpha
+    from ..calibration.alpha import calibrate_alpha
     calib = load_base(a.out, a.config)
     leak = 0.0 if a.extinction_ratio is None else 1.0 / a.extinction_ratio
     r = calibrate_alpha(_captures(a.captures), _captures(a.reference), calib, a.distances,
@@ -139,32 +129,22 @@ def cmd_alpha(a) -> int:
 
 
 def cmd_polarizer_zero(a) -> int:
-    from .polarizer_zero import calibrate_polarizer_zero
+    from ..calibration.polarizer_zero import calibrate_polarizer_zero
     calib = load_base(a.out, a.config)
     r = calibrate_polarizer_zero(_captures(a.captures), calib, a.capture_zero)
     return _finish(a, r)
 
 
-def _capture_files(paths) -> List[Path]:
-    """The capture files named: files as they are, directories as their ``*.npz``, sorted."""
-    files: List[Path] = []
-    for x in paths:
-        p = Path(x)
-        files.extend(sorted(p.glob("*.npz")) if p.is_dir() else [p])
-    if not files:
-        raise CaptureError(f"no .npz captures in {', '.join(map(str, paths))}")
-    return files
-
-
 def cmd_robust(a) -> int:
     from ..config import load_settings
-    from .robust import PROCEDURE, calibrate_robust, load_reference, realistic_set_reference
+    from ..calibration.robust import (PROCEDURE, calibrate_robust, load_reference,
+                                      realistic_set_reference)
     if len(a.k0_range) != 2 or not a.k0_range[0] < a.k0_range[1]:
         raise CalibrationError(PROCEDURE, f"--k0-range: two values LO,HI with LO < HI, got "
                                           f"{a.k0_range}")
     calib = load_base(a.out, a.config)
     settings = load_settings(a.settings)
-    files = _capture_files(a.captures)
+    files = capture_files(a.captures)
     if a.reference:
         refs = [Path(r) for r in a.reference]
         if len(refs) != len(files):
@@ -205,7 +185,7 @@ def add_commands(sub) -> None:
                        help="write a fit the procedure doubts (e.g. k0 through fog)")
 
     def flat(q):
-        q.add_argument("--distances", type=_floats, default=None,
+        q.add_argument("--distances", type=float_list, default=None,
                        help="board distance per capture [m] along the optical axis (default: "
                             "the captures' meta target_distance_m)")
         q.add_argument("--fmod", type=float, default=None,
@@ -215,7 +195,7 @@ def add_commands(sub) -> None:
                                             "-> camera_info YAML")
     common(q, out_help="camera_info YAML to write (e.g. config/camera_info.yaml)")
     q.add_argument("--board", choices=["checkerboard", "charuco"], default="checkerboard")
-    q.add_argument("--squares", type=_pair, default=(9, 7),
+    q.add_argument("--squares", type=size_wxh, default=(9, 7),
                    help="squares COLSxROWS (default 9x7: 8x6 inner corners)")
     q.add_argument("--square", type=float, default=0.03, help="square side [m]")
     q.add_argument("--marker", type=float, default=None, help="ChArUco marker side [m]")
@@ -270,7 +250,7 @@ def add_commands(sub) -> None:
     common(q)
     q.add_argument("--reference", nargs="+", required=True,
                    help="captures without fog, one per fog capture, same order")
-    q.add_argument("--distances", type=_floats, default=None,
+    q.add_argument("--distances", type=float_list, default=None,
                    help="board distance per capture pair [m] (default: metadata, else measured)")
     q.add_argument("--extinction-ratio", type=float, default=None,
                    help="the detector polarizer's extinction ratio (default: ignore its leak)")
@@ -301,27 +281,12 @@ def add_commands(sub) -> None:
     q.add_argument("--no-k0", action="store_true", help="no k0_in_fog (eq. (16) uses k0)")
     q.add_argument("--no-delay", action="store_true", help="no forward-delay table")
     q.add_argument("--degree", type=int, default=2, help="delay polynomial degree (default 2)")
-    q.add_argument("--k0-range", type=_floats, default=[0.60, 0.72],
+    q.add_argument("--k0-range", type=float_list, default=[0.60, 0.72],
                    help="interval searched for k0_in_fog (default 0.60,0.72)")
-    q.add_argument("--alphas", type=_floats, default=[0.2, 0.4, 0.6, 0.8],
+    q.add_argument("--alphas", type=float_list, default=[0.2, 0.4, 0.6, 0.8],
                    help="alpha grid (default 0.2,0.4,0.6,0.8)")
     q.add_argument("--save-robust", default=None,
                    help="also save the fit as a RobustCalibration YAML (with its RMSE figures)")
     q.add_argument("--verbose", action="store_true", help="print the fit's steps")
     q.set_defaults(fn=cmd_robust)
 
-
-def main(argv: Optional[List[str]] = None) -> int:
-    """``python -m politof_node.calibration PROCEDURE ...``: the same as ``politof calibrate``
-    (errors in one line, exit status 2)."""
-    import argparse
-    from ..devices.errors import DeviceError
-    ap = argparse.ArgumentParser(prog="politof")
-    sub = ap.add_subparsers(dest="command", required=True)
-    add_commands(sub)
-    args = ap.parse_args(["calibrate"] + list(sys.argv[1:] if argv is None else argv))
-    try:
-        return int(args.fn(args) or 0)
-    except (CaptureError, ConfigError, ValueError, DeviceError, OSError) as e:
-        print(f"politof calibrate: error: {type(e).__name__}: {e}", file=sys.stderr)
-        return 2

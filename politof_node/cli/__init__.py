@@ -24,19 +24,11 @@ from typing import List, Optional
 
 import numpy as np
 
-from .capture import CaptureError, inspect_capture, load_capture, save_capture
-from .config import ConfigError, load_calibration, load_settings
+from ..capture import CaptureError, inspect_capture, load_capture, save_capture
+from ..config import ConfigError, load_calibration, load_settings
+from .args import capture_files, float_list, size_wxh
 
 DEFAULT_FOGS = ("thin", "medium", "thick")
-
-
-def _floats(text: str) -> List[float]:
-    return [float(x) for x in text.split(",") if x.strip()]
-
-
-def _size(text: str):
-    w, h = text.lower().split("x")
-    return int(w), int(h)
 
 
 def _progress(it, **kw):
@@ -50,7 +42,7 @@ def _progress(it, **kw):
 # -- simulate ------------------------------------------------------------------------------
 
 def _simulate_one(scene: int, fog: str, size, angles, fmods, seed: int, noise: bool):
-    from .sim import simulate
+    from ..sim import simulate
     f = fmods[0] if len(fmods) == 1 else np.asarray(fmods)
     return simulate(scene=scene, fog=fog, width=size[0], height=size[1], angles_deg=tuple(angles),
                     fmod_hz=f, seed=seed, noise=noise)
@@ -91,8 +83,8 @@ def _color(depth, lo=None, hi=None):
 def write_outputs(out_dir, cap, out, geometry, dehazed=None) -> List[Path]:
     """Write a method's outputs with file names that say what and in which unit."""
     import cv2
-    from .geometry import write_ply
-    from .units import depth_m_to_mm_u16
+    from ..geometry import write_ply
+    from ..units import depth_m_to_mm_u16
     d = Path(out_dir)
     d.mkdir(parents=True, exist_ok=True)
     written: List[Path] = []
@@ -142,9 +134,9 @@ def write_outputs(out_dir, cap, out, geometry, dehazed=None) -> List[Path]:
 
 
 def cmd_process(a) -> int:
-    from .dehaze import dehaze
-    from .evaluate import depth_metrics
-    from .methods import get_method, make_context
+    from ..dehaze import dehaze
+    from ..evaluate import depth_metrics
+    from ..methods import get_method, make_context
     cal = load_calibration(a.config)
     st = load_settings(a.settings)
     cap = load_capture(a.capture)
@@ -168,22 +160,12 @@ def cmd_process(a) -> int:
 
 # -- evaluate ------------------------------------------------------------------------------
 
-def _capture_paths(inputs) -> List[Path]:
-    paths: List[Path] = []
-    for x in inputs:
-        p = Path(x)
-        paths.extend(sorted(p.glob("*.npz")) if p.is_dir() else [p])
-    if not paths:
-        raise CaptureError(f"no .npz captures in {', '.join(map(str, inputs))}")
-    return paths
-
-
 def cmd_evaluate(a) -> int:
-    from .evaluate import (evaluate_capture, full_report, plot_depth_and_error,
+    from ..evaluate import (evaluate_capture, full_report, plot_depth_and_error,
                            plot_error_vs_density, summarize, write_results)
     cal = load_calibration(a.config)
     st = load_settings(a.settings)
-    files = _capture_paths(a.captures)
+    files = capture_files(a.captures)
     for p in files:                  # every file's headers before anything is written
         inspect_capture(p)
     out = Path(a.out)
@@ -210,8 +192,8 @@ def cmd_evaluate(a) -> int:
 # -- demo ----------------------------------------------------------------------------------
 
 def cmd_demo(a) -> int:
-    from .evaluate import evaluate_capture, full_report, plot_depth_and_error, summarize
-    from .methods import make_context, run_method
+    from ..evaluate import evaluate_capture, full_report, plot_depth_and_error, summarize
+    from ..methods import make_context, run_method
     cal = load_calibration(a.config)
     st = load_settings(a.settings)
     out = Path(a.out)
@@ -239,13 +221,13 @@ def cmd_demo(a) -> int:
 # -- bench ---------------------------------------------------------------------------------
 
 def cmd_bench(a) -> int:
-    from .bench import run_bench
+    from .speed import run_bench
     return run_bench(width=a.size[0], height=a.size[1], repeat=a.repeat,
                      adam_pixels=a.adam_pixels, one_core=not a.all_cores)
 
 
 def cmd_methods(a) -> int:
-    from .methods import available_methods
+    from ..methods import available_methods
     for name, desc in available_methods().items():
         print(f"{name:24s} {desc}")
     return 0
@@ -262,9 +244,9 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--settings", default=None, help="estimator YAML (default config/processing.yaml)")
 
     def sim_args(p):
-        p.add_argument("--size", type=_size, default=(640, 480), help="WxH (default 640x480)")
-        p.add_argument("--angles", type=_floats, default=[90.0, 0.0], help="polarizer angles [deg]")
-        p.add_argument("--fmod", type=_floats, default=[80e6],
+        p.add_argument("--size", type=size_wxh, default=(640, 480), help="WxH (default 640x480)")
+        p.add_argument("--angles", type=float_list, default=[90.0, 0.0], help="polarizer angles [deg]")
+        p.add_argument("--fmod", type=float_list, default=[80e6],
                        help="modulation frequency [Hz], comma list for a multi-frequency capture")
         p.add_argument("--seed", type=int, default=0)
         p.add_argument("--no-noise", action="store_true", help="noiseless sensor")
@@ -303,13 +285,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="out/demo")
     p.add_argument("--scene", type=int, default=0)
     p.add_argument("--fogs", type=lambda s: s.split(","), default=list(DEFAULT_FOGS))
-    p.add_argument("--size", type=_size, default=(640, 480))
+    p.add_argument("--size", type=size_wxh, default=(640, 480))
     p.add_argument("--seed", type=int, default=0)
     common_config(p)
     p.set_defaults(fn=cmd_demo)
 
     p = sub.add_parser("bench", help="speed of the estimator at VGA on one core")
-    p.add_argument("--size", type=_size, default=(640, 480))
+    p.add_argument("--size", type=size_wxh, default=(640, 480))
     p.add_argument("--repeat", type=int, default=50)
     p.add_argument("--adam-pixels", type=int, default=2000,
                    help="pixels on which the table and Adam sigma fits are timed side by side")
@@ -319,24 +301,20 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("methods", help="list the available depth methods")
     p.set_defaults(fn=cmd_methods)
 
-    from .devices.commands import add_commands
+    from ..devices.commands import add_commands
     add_commands(sub)
-    from .calibration.commands import add_commands as add_calibration_commands
+    from .calibrate import add_commands as add_calibration_commands
     add_calibration_commands(sub)
-    from .robust.ablation import add_commands as add_robust_commands
+    from .ablation import add_commands as add_robust_commands
     add_robust_commands(sub)
     return ap
 
 
 def main(argv: Optional[List[str]] = None) -> int:
     args = build_parser().parse_args(argv)
-    from .devices.errors import DeviceError
+    from ..devices.errors import DeviceError
     try:
         return int(args.fn(args) or 0)
     except (CaptureError, ConfigError, ValueError, DeviceError, OSError) as e:
         print(f"politof {args.command}: error: {type(e).__name__}: {e}", file=sys.stderr)
         return 2
-
-
-if __name__ == "__main__":
-    sys.exit(main())
