@@ -79,8 +79,14 @@
   <arg name="allow_register_writes" default="false"/>
   <!-- processing: publish plain cross depth before the first parallel frame -->
   <arg name="publish_without_state" default="false"/>
-  <!-- restart a node that dies (the driver survives unplugs without this) -->
-  <arg name="respawn" default="false"/>
+  <!-- crash recovery: restart the processing node and the cloud filter when they die (a
+       crash, kill -9), after respawn_delay [s]; default true on hardware, false on the
+       emulated hardware.  The driver survives unplugs without this and is restarted only
+       with respawn_driver:=true (a driver that died is a fault to look at; a restarted one
+       homes the stage again, home_on_start) -->
+  <arg name="respawn" default="$(eval not arg('sim'))"/>
+  <arg name="respawn_driver" default="false"/>
+  <arg name="respawn_delay" default="1.0"/>
 
   <arg name="sim_stage_url"
        value="sim://stage?world=$(arg ns)&amp;time_scale=$(arg time_scale)"/>
@@ -95,7 +101,8 @@
 
   <group ns="$(arg ns)">
     <node if="$(arg driver)" pkg="politof_node" type="driver_node" name="driver"
-          output="screen" respawn="$(arg respawn)" required="false">
+          output="screen" respawn="$(arg respawn_driver)"
+          respawn_delay="$(arg respawn_delay)" required="false">
       <rosparam command="load" file="$(arg driver_config)"/>
       <param name="stage_url" value="$(arg _stage_url)"/>
       <param name="sensor_url" value="$(arg _sensor_url)"/>
@@ -113,7 +120,8 @@
     </node>
 
     <node if="$(arg processing_node)" pkg="politof_node" type="processing_node"
-          name="processing" output="screen" respawn="$(arg respawn)">
+          name="processing" output="screen" respawn="$(arg respawn)"
+          respawn_delay="$(arg respawn_delay)">
       <rosparam command="load" file="$(arg processing_node_config)"/>
       <param name="method" value="$(arg method)"/>
       <param name="calibration_file" value="$(arg calibration)"/>
@@ -123,7 +131,7 @@
 
     <!-- cloud_node reads depth/points and writes points_filtered (both relative) -->
     <node if="$(arg cloud)" pkg="politof_node" type="cloud_node" name="cloud"
-          output="screen" respawn="$(arg respawn)">
+          output="screen" respawn="$(arg respawn)" respawn_delay="$(arg respawn_delay)">
       <param name="voxel_size_m" value="$(arg voxel_size_m)"/>
       <param name="normals" value="$(arg normals)"/>
     </node>

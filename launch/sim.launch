@@ -6,6 +6,7 @@
 
     roslaunch politof_node sim.launch fog:=medium mode:=continuous
     roslaunch politof_node sim.launch record:=true bag:=/tmp/politof.bag
+    roslaunch politof_node sim.launch respawn:=true     (restart processing and cloud if they die)
 -->
 <launch>
   <!-- namespace and camera name -->
@@ -32,6 +33,10 @@
   <arg name="bag" default="$(env HOME)/politof.bag"/>
   <!-- start rviz with rviz/politof.rviz (needs a display) -->
   <arg name="rviz" default="false"/>
+  <!-- crash recovery (politof.launch): restart the processing node and the cloud filter
+       when they die; respawn_driver: the driver too -->
+  <arg name="respawn" default="false"/>
+  <arg name="respawn_driver" default="false"/>
 
   <include file="$(find politof_node)/launch/politof.launch">
     <arg name="ns" value="$(arg ns)"/>
@@ -47,6 +52,8 @@
     <arg name="rate_hz" value="$(arg rate_hz)"/>
     <arg name="method" value="$(arg method)"/>
     <arg name="cloud" value="$(arg cloud)"/>
+    <arg name="respawn" value="$(arg respawn)"/>
+    <arg name="respawn_driver" value="$(arg respawn_driver)"/>
   </include>
   <include if="$(arg record)" file="$(find politof_node)/launch/record.launch">
     <arg name="ns" value="$(arg ns)"/>

@@ -31,3 +31,30 @@ def test_processing_yaml_keys_are_node_parameters():
     ours = {k.rsplit("/", 1)[1] for k in params if k.startswith("/camera/processing/")}
     assert ours and ours <= known, ours - known
     assert params["/camera/processing/state_lag_s"] == 0.1
+
+
+def _respawn(launch, *args):
+    """{node name: (respawn, respawn_delay)} as roslaunch builds the launch."""
+    from roslaunch.config import ROSLaunchConfig
+    from roslaunch.xmlloader import XmlLoader
+    cfg = ROSLaunchConfig()
+    XmlLoader().load(str(LAUNCH / launch), cfg, argv=["roslaunch", *args], verbose=False)
+    return {n.name: (n.respawn, n.respawn_delay) for n in cfg.nodes}
+
+
+def test_respawn_default_follows_the_hardware_argument():
+    assert _respawn("politof.launch") == {"driver": (False, 1.0), "processing": (False, 1.0),
+                                         "cloud": (False, 1.0)}
+    assert _respawn("politof.launch", "sim:=false") == {
+        "driver": (False, 1.0), "processing": (True, 1.0), "cloud": (True, 1.0)}
+    assert _respawn("politof.launch", "sim:=false", "respawn:=false",
+                    "respawn_driver:=true", "respawn_delay:=3") == {
+        "driver": (True, 3.0), "processing": (False, 3.0), "cloud": (False, 3.0)}
+
+
+def test_sim_launch_forwards_respawn():
+    assert _respawn("sim.launch") == {"driver": (False, 1.0), "processing": (False, 1.0),
+                                     "cloud": (False, 1.0)}
+    on = _respawn("sim.launch", "respawn:=true")
+    assert on == {"driver": (False, 1.0), "processing": (True, 1.0), "cloud": (True, 1.0)}
+    assert _respawn("sim.launch", "respawn_driver:=true")["driver"] == (True, 1.0)
