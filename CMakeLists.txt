@@ -2,7 +2,7 @@ cmake_minimum_required(VERSION 3.0.2)
 project(politof_node)
 
 find_package(catkin REQUIRED COMPONENTS
-  message_generation std_msgs sensor_msgs geometry_msgs)
+  message_generation std_msgs sensor_msgs geometry_msgs dynamic_reconfigure)
 
 # The Python package politof_node/ (core, devices, simulator, ROS adapters).
 catkin_python_setup()
@@ -19,7 +19,11 @@ if(_msg_files OR _srv_files)
   generate_messages(DEPENDENCIES std_msgs sensor_msgs geometry_msgs)
 endif()
 
-catkin_package(CATKIN_DEPENDS message_runtime std_msgs sensor_msgs geometry_msgs)
+# The processing node's live parameters: politof_node.cfg.ProcessingConfig
+generate_dynamic_reconfigure_options(cfg/Processing.cfg)
+
+catkin_package(CATKIN_DEPENDS message_runtime std_msgs sensor_msgs geometry_msgs
+  dynamic_reconfigure)
 
 # Executables: each is two lines that import a module and call its main().
 file(GLOB _scripts ${CMAKE_CURRENT_SOURCE_DIR}/scripts/*)

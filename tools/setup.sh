@@ -23,6 +23,7 @@ apt_packages=(
   python3-geometry-msgs python3-tf2-ros python3-diagnostic-msgs python3-diagnostic-updater
   python3-yaml libusb-1.0-0 libgl1 libgomp1 ros-diagnostic-msgs python3-rosservice
   python3-tf2-msgs ros-tf2-msgs python3-rosgraph python3-rosnode
+  python3-dynamic-reconfigure libdynamic-reconfigure-config-init-mutex-dev
   rviz xvfb xauth x11-apps imagemagick libvulkan1 mesa-vulkan-drivers
 )
 apt_key="$(printf '%s\n' "${apt_packages[@]}" | sha1sum | cut -c1-12)"
@@ -64,8 +65,9 @@ sys.exit(main())
 WRAP
 chmod +x "$venv/bin/politof"
 
-# catkin workspace: rebuilt when package metadata, messages, services or scripts change.
-build_key="$(cd "$here" && find package.xml CMakeLists.txt setup.py msg srv scripts -type f \
+# catkin workspace: rebuilt when package metadata, messages, services, the dynamic_reconfigure
+# cfg/ or scripts change.
+build_key="$(cd "$here" && find package.xml CMakeLists.txt setup.py msg srv cfg scripts -type f \
   2>/dev/null | sort | xargs cat | sha1sum | cut -c1-12)"
 if [ ! -f "$ws/devel/setup.bash" ] || [ ! -f "$stamp_dir/catkin-$build_key" ]; then
   log "catkin: building workspace $ws"

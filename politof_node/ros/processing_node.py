@@ -65,6 +65,17 @@ Parameters (private, ``~name``):
                                          to show where the latency goes. '': none
   ``diagnostic_period`` (float, 1.0)     diagnostic_updater's publishing period [s]
 
+Live tuning (dynamic_reconfigure, cfg/Processing.cfg: ``rosrun rqt_reconfigure
+rqt_reconfigure``, ``rosrun dynamic_reconfigure dynparam set /camera/processing
+max_depth_m 1.2`` or ``dynamic_reconfigure.client.Client``): ``method`` and the settings
+``backscatter_smoothing_px``, ``min_depth_m``, ``max_depth_m``, ``min_amplitude_dn``,
+``confidence_tolerance_m`` (politof_node.ros.tuning). A change takes effect from the next
+frame: a fresh core with the new method and settings, whose scattering state restarts with
+the next parallel + cross pair. A refused change (``min_depth_m >= max_depth_m``, an unknown
+method, ...) is logged with its reason and the previous values are returned to the client.
+The server keeps the values on the parameter server (``~max_depth_m`` ...), so a respawned
+node starts with the values tuned before.
+
 Subscribes:
   ``taps`` (politof_node/PolarTaps)      raw taps at 0 (parallel) and 90 (cross) degrees
 
@@ -91,6 +102,7 @@ frame id):
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 import sys
 import threading
@@ -166,9 +178,10 @@ class ProcessingNode:
             from concurrent.futures import ThreadPoolExecutor
             self._state_executor = ThreadPoolExecutor(max_workers=1,
                                                       thread_name_prefix="state")
-        self.core = ProcessingCore(calib, settings, cfg.method, cfg.max_pair_gap_s,
-                                   cfg.publish_without_state, cfg.state_lag_s,
-                                   self._state_executor, cfg.robust)
+        self.core = self._new_core(cfg.method, settings, calib)
+        self._tune_lock = threading.Lock()
+        self._tuned = (cfg.method, settings)     # the values accepted last
+        self._next_core = None                   # a core with them, for the next frame
         self.slots = LatestSlots(["parallel", "cross"])
         self.malformed = Counts(REASONS + ("processing_error",))
         self.rate_in = RateMeter()
@@ -190,18 +203,7 @@ class ProcessingNode:
                 self._timing.write(TIMING_HEADER + "\n")
         self._frames = 0
         self._pending_freeze = False
-        self._robust_summary = ""
-        if self.core.robust is not None:
-            import dataclasses
-            from ..robust.core import RobustSettings
-            base = RobustSettings()
-            self._robust_summary = ", ".join(
-                f"{f.name}={getattr(self.core.robust, f.name)!r}"
-                for f in dataclasses.fields(base)
-                if f.name != "forward_delay"
-                and getattr(self.core.robust, f.name) != getattr(base, f.name)) or "defaults"
-            if self.core.robust.forward_delay is not None:
-                self._robust_summary += ", forward delay table"
+        self._robust_summary = _robust_summary(self.core)
 
         q = 2
         P = rospy.Publisher
@@ -235,11 +237,61 @@ class ProcessingNode:
         self._diag_thread = threading.Thread(target=self._diag_loop, name="diagnostics",
                                              daemon=True)
         self._diag_thread.start()
+        self._start_reconfigure()
         from .conversions import RECV_BUFF_SIZE
         self.sub = rospy.Subscriber("taps", PolarTaps, self._on_taps,
                                     queue_size=cfg.queue_size, buff_size=RECV_BUFF_SIZE,
                                     tcp_nodelay=True)
         rospy.on_shutdown(self.shutdown)
+
+    def _new_core(self, method: str, settings: Settings, calib=None) -> ProcessingCore:
+        """A core running ``method`` with ``settings`` (ValueError: unknown method)."""
+        c = self.cfg
+        return ProcessingCore(calib if calib is not None else self.core.calib, settings,
+                              method, c.max_pair_gap_s, c.publish_without_state, c.state_lag_s,
+                              self._state_executor, c.robust)
+
+    # -- live tuning (dynamic_reconfigure) ---------------------------------------------------
+    def _start_reconfigure(self) -> None:
+        """The dynamic_reconfigure server; it starts from the parameters already on the
+        parameter server (values tuned before a respawn), the node's own otherwise."""
+        import rospy
+        from dynamic_reconfigure.server import Server
+        from politof_node.cfg import ProcessingConfig
+        from .tuning import current
+        for k, v in current(*self._tuned).items():
+            if not rospy.has_param("~" + k):
+                rospy.set_param("~" + k, v)
+        self.reconfigure = Server(ProcessingConfig, self._reconfigure)
+
+    def _reconfigure(self, config, level):
+        """dynamic_reconfigure callback: accept a valid change for the next frame, or keep
+        the previous values (returned to the client) and log why."""
+        import rospy
+        from .tuning import current, tuned
+        with self._tune_lock:
+            method, settings = self._tuned
+            try:
+                new = tuned(method, settings, config)
+                if new != self._tuned:
+                    self._next_core = self._new_core(*new)
+                    self._tuned = new
+                    rospy.loginfo(f"processing_node: from the next frame on: "
+                                  f"{current(*new)}")
+            except (ConfigError, ValueError) as e:
+                self.last_error = f"reconfigure refused: {e}"
+                rospy.logwarn(f"processing_node: reconfigure refused, values kept: {e}")
+            config.update(current(*self._tuned))
+        return config
+
+    def _adopt_tuning(self) -> None:
+        """Run the next frames on the core of the last accepted change, if there is one."""
+        with self._tune_lock:
+            core, self._next_core = self._next_core, None
+        if core is not None:
+            self.core = core
+            self.cfg = dataclasses.replace(self.cfg, method=core.method)
+            self._robust_summary = _robust_summary(core)
 
     # -- callback: classify and hand over, nothing else ---------------------------------------
     def _on_taps(self, msg) -> None:
@@ -280,6 +332,7 @@ class ProcessingNode:
             if got is None:
                 continue
             _, (msg, t_cb) = got
+            self._adopt_tuning()
             times = [msg.header.stamp.to_sec(), t_cb, rospy.get_time()] if self._timing else None
             t0 = time.monotonic()
             try:
@@ -518,12 +571,30 @@ class ProcessingNode:
         self.gc.close()
 
 
+def _robust_summary(core: ProcessingCore) -> str:
+    """A robust core's options that differ from the defaults (diagnostics); '' otherwise."""
+    if core.robust is None:
+        return ""
+    from ..robust.core import RobustSettings
+    base = RobustSettings()
+    text = ", ".join(f"{f.name}={getattr(core.robust, f.name)!r}"
+                     for f in dataclasses.fields(base)
+                     if f.name != "forward_delay"
+                     and getattr(core.robust, f.name) != getattr(base, f.name)) or "defaults"
+    if core.robust.forward_delay is not None:
+        text += ", forward delay table"
+    return text
+
+
 def main(argv=None) -> int:
     import rospy
     from .params import config_from_params
+    from .tuning import TUNABLE_SETTINGS
     rospy.init_node("processing_node", argv=argv)
     try:
-        cfg = config_from_params(ProcessingNodeConfig)
+        # the live-tuned settings (dynamic_reconfigure keeps them as private parameters)
+        # reach the settings through the server's first callback
+        cfg = config_from_params(ProcessingNodeConfig, ignore=TUNABLE_SETTINGS)
         calib, settings = load_processing_config(cfg)
         if not cfg.gil_switch_interval_s > 0:
             raise ConfigError("gil_switch_interval_s: must be > 0")

@@ -1,0 +1,56 @@
+"""Live tuning of the processing node (dynamic_reconfigure, ``cfg/Processing.cfg``), without
+ROS.
+
+The options users tune on the robot: the depth ``method`` and the estimator settings in
+:data:`TUNABLE_SETTINGS`. A change is checked as a whole before the node uses it: the
+settings must make a valid :class:`~politof_node.config.Settings` (``min_depth_m <
+max_depth_m``, an integer smoothing radius >= 0) with a positive confidence tolerance and a
+non-negative amplitude threshold; an unknown method is refused by the core that would run
+it (the node builds it before accepting the change). A refused change raises
+:class:`~politof_node.config.ConfigError` naming the parameter and the reason.
+"""
+from __future__ import annotations
+
+import dataclasses
+from typing import Mapping, Tuple
+
+from ..config import ConfigError, Settings
+
+#: Settings fields tunable live, beside ``method`` (the names of cfg/Processing.cfg):
+#: radius [px] of the backscatter amplitude average, valid depth range [m], the cross
+#: amplitude [DN] below which a pixel is invalid, the depth deviation [m] at which the
+#: confidence is 0.5
+TUNABLE_SETTINGS = ("backscatter_smoothing_px", "min_depth_m", "max_depth_m",
+                    "min_amplitude_dn", "confidence_tolerance_m")
+#: every parameter of cfg/Processing.cfg
+TUNABLE = ("method",) + TUNABLE_SETTINGS
+
+
+def current(method: str, settings: Settings) -> dict:
+    """The tunable parameters' values of a node running ``method`` with ``settings``."""
+    return {"method": method, **{k: getattr(settings, k) for k in TUNABLE_SETTINGS}}
+
+
+def tuned(method: str, settings: Settings, request: Mapping) -> Tuple[str, Settings]:
+    """(method, settings) with the tunable values in ``request`` applied (other keys, such
+    as dynamic_reconfigure's ``groups``, are ignored); raises ConfigError if they are not
+    valid together."""
+    new_method = str(request.get("method", method)).strip()
+    if not new_method:
+        raise ConfigError("method: must not be empty")
+    changes = {k: request[k] for k in TUNABLE_SETTINGS if k in request}
+    if "backscatter_smoothing_px" in changes:
+        px = changes["backscatter_smoothing_px"]
+        if isinstance(px, float) and px.is_integer():
+            changes["backscatter_smoothing_px"] = int(px)
+    tol = changes.get("confidence_tolerance_m", settings.confidence_tolerance_m)
+    if not tol > 0:
+        raise ConfigError(f"confidence_tolerance_m: must be > 0, got {tol}")
+    amp = changes.get("min_amplitude_dn", settings.min_amplitude_dn)
+    if not amp >= 0:
+        raise ConfigError(f"min_amplitude_dn: must be >= 0, got {amp}")
+    try:
+        new_settings = dataclasses.replace(settings, **changes)
+    except TypeError as e:
+        raise ConfigError(str(e)) from None
+    return new_method, new_settings

@@ -1,0 +1,101 @@
+"""Live tuning of the processing node through dynamic_reconfigure's own client, on the
+emulated system (sim.launch, 160x120): a new max depth shows in the published depth's valid
+pixels from the next frames on; bad values are refused with the old ones kept; the method
+can be switched."""
+import time
+
+import numpy as np
+import pytest
+import rospy
+from diagnostic_msgs.msg import DiagnosticArray
+from sensor_msgs.msg import Image
+
+from politof_node.ros.conversions import image_array
+from politof_node.ros.harness import Collector, Launch, diagnostic_values
+
+NS = "tune"
+NODE = f"/{NS}/processing"
+
+
+@pytest.fixture(scope="module")
+def system(master):
+    depth = Collector(f"/{NS}/depth/image", Image, keep=60)
+    diag = Collector("/diagnostics", DiagnosticArray, keep=100,
+                     predicate=lambda m: diagnostic_values(m, f"{NS}/processing: processing"))
+    sysl = Launch(master, "sim.launch", ns=NS, binning=4, mode="pair", cloud="false").start()
+    try:
+        if not depth.wait(3, 120):
+            pytest.fail(f"no depth from sim.launch:\n{sysl.output()[-3000:]}")
+        from dynamic_reconfigure.client import Client
+        client = Client(NODE, timeout=30)
+        yield dict(launch=sysl, depth=depth, diag=diag, client=client)
+    finally:
+        sysl.stop()
+        depth.close()
+        diag.close()
+
+
+def _frames_after(c, t, n, timeout=60):
+    """``n`` messages that arrived after monotonic time ``t``."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        got = [m for m, tm in zip(list(c.msgs), list(c.times)) if tm > t]
+        if len(got) >= n:
+            return got[:n]
+        time.sleep(0.2)
+    return []
+
+
+def test_starts_from_the_node_configuration(system):
+    cfg = system["client"].get_configuration(timeout=10)
+    assert cfg["method"] == "polarimetric"
+    assert cfg["max_depth_m"] == pytest.approx(1.8) and cfg["min_depth_m"] == pytest.approx(0.05)
+    assert cfg["backscatter_smoothing_px"] == 3
+
+
+def test_max_depth_changes_the_valid_pixels_from_the_next_frames(system):
+    depth, client = system["depth"], system["client"]
+    before = [image_array(m) for m in depth.wait(3, 30)[-3:]]
+    valid_before = np.mean([np.isfinite(a).sum() for a in before])
+    limit = float(np.nanpercentile(before[-1], 50))         # half the pixels lie beyond
+    assert np.nanmax(before[-1]) > limit + 0.05
+    t = time.monotonic()
+    cfg = client.update_configuration({"max_depth_m": limit})
+    assert cfg["max_depth_m"] == pytest.approx(limit)
+    assert rospy.get_param(f"{NODE}/max_depth_m") == pytest.approx(limit)
+    # the frames in flight may still use the old limit; later ones all use the new one
+    after = _frames_after(depth, t, 6)
+    assert len(after) == 6, system["launch"].output()[-3000:]
+    last = [image_array(m) for m in after[-3:]]
+    for a in last:
+        assert np.nanmax(a) <= limit + 1e-6
+        assert np.isfinite(a).sum() < 0.7 * valid_before
+
+
+def test_bad_values_are_refused_and_the_old_ones_kept(system):
+    depth, client = system["depth"], system["client"]
+    old = client.get_configuration(timeout=10)
+    cfg = client.update_configuration({"min_depth_m": 1.5, "max_depth_m": 0.5})
+    assert (cfg["min_depth_m"], cfg["max_depth_m"]) == (old["min_depth_m"], old["max_depth_m"])
+    cfg = client.update_configuration({"method": "no-such-method"})
+    assert cfg["method"] == old["method"]
+    assert rospy.get_param(f"{NODE}/method") == old["method"]
+    # depth keeps flowing with the kept limit
+    t = time.monotonic()
+    after = _frames_after(depth, t, 3)
+    assert len(after) == 3
+    assert all(np.nanmax(image_array(m)) <= old["max_depth_m"] + 1e-6 for m in after)
+
+
+def test_method_switches_live(system):
+    depth, diag, client = system["depth"], system["diag"], system["client"]
+    t = time.monotonic()
+    cfg = client.update_configuration({"method": "cross", "max_depth_m": 1.8})
+    assert cfg["method"] == "cross"
+
+    def says_cross(m):
+        v = diagnostic_values(m, f"{NS}/processing: processing")
+        return v is not None and v["method"] == "cross" and \
+            diag.times[diag.msgs.index(m)] > t
+    assert diag.wait_for(says_cross, 30) is not None
+    assert len(_frames_after(depth, time.monotonic(), 3)) == 3
