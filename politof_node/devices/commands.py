@@ -27,11 +27,14 @@ def cmd_devices(a) -> int:
     """List attached stages (FTDI serial ports) and sensor bridges (USB), and the emulators."""
     from serial.tools import list_ports
     from . import usb_protocol as proto
+    from .stage import USB_PRODUCT_ID, USB_VENDOR_ID
     print("rotation stages (serial ports with an FTDI/Thorlabs USB id):")
     n = 0
     for p in list_ports.comports():
-        if p.vid in (0x0403,) or (p.manufacturer or "").lower().startswith(("thorlabs", "ftdi")):
-            print(f"  serial://{p.serial_number or p.device}   {p.device}  {p.description}")
+        maker = (p.manufacturer or "").lower()
+        if p.vid == USB_VENDOR_ID or maker.startswith(("thorlabs", "ftdi")):
+            apt = "  (Thorlabs APT)" if p.pid == USB_PRODUCT_ID else ""
+            print(f"  serial://{p.serial_number or p.device}   {p.device}  {p.description}{apt}")
             n += 1
     if not n:
         print("  none attached")

@@ -273,6 +273,12 @@ def plan_counter_target(current_counter_deg: float, target_deg: float, *,
 # ---------------------------------------------------------------------------------------------
 # Port discovery
 # ---------------------------------------------------------------------------------------------
+#: USB ids of the K10CR1's FTDI serial port: FTDI's vendor id with Thorlabs' APT product id
+#: (Linux ftdi_sio's FTDI_THORLABS_PID); udev/99-politof.rules matches them
+USB_VENDOR_ID = 0x0403
+USB_PRODUCT_ID = 0xFAF0
+
+
 def find_port(serial_number, ports=None) -> str:
     """Device path of the USB serial port whose serial number is ``serial_number``.
 
