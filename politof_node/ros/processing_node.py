@@ -279,7 +279,6 @@ class ProcessingNode:
                     rospy.loginfo(f"processing_node: from the next frame on: "
                                   f"{current(*new)}")
             except (ConfigError, ValueError) as e:
-                self.last_error = f"reconfigure refused: {e}"
                 rospy.logwarn(f"processing_node: reconfigure refused, values kept: {e}")
             config.update(current(*self._tuned))
         return config

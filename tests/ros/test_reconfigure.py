@@ -1,8 +1,11 @@
 """Live tuning of the processing node through dynamic_reconfigure's own client, on the
 emulated system (sim.launch, 160x120): a new max depth shows in the published depth's valid
 pixels from the next frames on; bad values are refused with the old ones kept; the method
-can be switched."""
+can be switched; a respawned node comes back with the tuned values."""
+import os
+import signal
 import time
+import xmlrpc.client
 
 import numpy as np
 import pytest
@@ -22,13 +25,14 @@ def system(master):
     depth = Collector(f"/{NS}/depth/image", Image, keep=60)
     diag = Collector("/diagnostics", DiagnosticArray, keep=100,
                      predicate=lambda m: diagnostic_values(m, f"{NS}/processing: processing"))
-    sysl = Launch(master, "sim.launch", ns=NS, binning=4, mode="pair", cloud="false").start()
+    sysl = Launch(master, "sim.launch", ns=NS, binning=4, mode="pair", cloud="false",
+                  respawn="true").start()
     try:
         if not depth.wait(3, 120):
             pytest.fail(f"no depth from sim.launch:\n{sysl.output()[-3000:]}")
         from dynamic_reconfigure.client import Client
         client = Client(NODE, timeout=30)
-        yield dict(launch=sysl, depth=depth, diag=diag, client=client)
+        yield dict(launch=sysl, depth=depth, diag=diag, client=client, master=master)
     finally:
         sysl.stop()
         depth.close()
@@ -99,3 +103,34 @@ def test_method_switches_live(system):
             diag.times[diag.msgs.index(m)] > t
     assert diag.wait_for(says_cross, 30) is not None
     assert len(_frames_after(depth, time.monotonic(), 3)) == 3
+
+
+def _pid(master, name):
+    api = xmlrpc.client.ServerProxy(master.env["ROS_MASTER_URI"])
+    code, _, uri = api.lookupNode("/probe", name)
+    if code != 1:
+        return None
+    try:
+        return xmlrpc.client.ServerProxy(uri).getPid("/probe")[2]
+    except OSError:
+        return None
+
+
+def test_a_respawned_node_keeps_the_tuned_values(system):
+    from dynamic_reconfigure.client import Client
+    master, depth = system["master"], system["depth"]
+    limit = float(np.nanpercentile(image_array(depth.msgs[-1]), 50))
+    cfg = system["client"].update_configuration({"max_depth_m": limit})
+    assert cfg["max_depth_m"] == pytest.approx(limit) and cfg["method"] == "cross"
+    old = _pid(master, NODE)
+    os.kill(old, signal.SIGKILL)
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and _pid(master, NODE) in (None, old):
+        time.sleep(0.5)
+    assert _pid(master, NODE) not in (None, old), system["launch"].output()[-3000:]
+    t = time.monotonic()
+    cfg = Client(NODE, timeout=30).get_configuration(timeout=10)
+    assert cfg["max_depth_m"] == pytest.approx(limit) and cfg["method"] == "cross"
+    after = _frames_after(depth, t, 3, timeout=120)
+    assert len(after) == 3, system["launch"].output()[-3000:]
+    assert all(np.nanmax(image_array(m)) <= limit + 1e-6 for m in after)
