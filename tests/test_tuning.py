@@ -40,6 +40,18 @@ def test_bad_changes_are_refused_by_name(request_, word):
         tuning.tuned("polarimetric", Settings(), request_)
 
 
+def test_parameter_server_values_are_coerced_or_refused():
+    assert tuning.coerce("max_depth_m", 2) == 2.0 and isinstance(tuning.coerce("max_depth_m", 2),
+                                                                float)
+    assert tuning.coerce("backscatter_smoothing_px", 4.0) == 4
+    assert tuning.coerce("method", "cross") == "cross"
+    for name, bad in (("max_depth_m", "far"), ("max_depth_m", True),
+                      ("backscatter_smoothing_px", 2.5), ("method", 3), ("min_depth_m", None)):
+        with pytest.raises(ConfigError, match=name):
+            tuning.coerce(name, bad)
+    assert set(tuning.TYPES) == set(tuning.TUNABLE)
+
+
 def test_cfg_parameters_match_the_tunable_names_and_defaults():
     import politof_node.ros  # noqa: F401  (the devel space's politof_node on the path)
     try:
@@ -51,3 +63,6 @@ def test_cfg_parameters_match_the_tunable_names_and_defaults():
     st = Settings()
     assert cfg.defaults == tuning.current("polarimetric", st)
     assert cfg.min["min_depth_m"] == 0.0 and cfg.min["confidence_tolerance_m"] > 0
+    kinds = {"str": str, "int": int, "double": float}
+    assert {p["name"]: kinds[p["type"]] for p in cfg.config_description["parameters"]} == \
+        tuning.TYPES

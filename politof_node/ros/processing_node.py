@@ -254,14 +254,16 @@ class ProcessingNode:
     # -- live tuning (dynamic_reconfigure) ---------------------------------------------------
     def _start_reconfigure(self) -> None:
         """The dynamic_reconfigure server; it starts from the parameters already on the
-        parameter server (values tuned before a respawn), the node's own otherwise."""
+        parameter server (values tuned before a respawn), the node's own otherwise.
+        Raises ConfigError for such a parameter of the wrong type."""
         import rospy
         from dynamic_reconfigure.server import Server
         from politof_node.cfg import ProcessingConfig
-        from .tuning import current
+        from .tuning import coerce, current
         for k, v in current(*self._tuned).items():
-            if not rospy.has_param("~" + k):
-                rospy.set_param("~" + k, v)
+            if rospy.has_param("~" + k):
+                v = coerce(k, rospy.get_param("~" + k))
+            rospy.set_param("~" + k, v)
         self.reconfigure = Server(ProcessingConfig, self._reconfigure)
 
     def _reconfigure(self, config, level):

@@ -26,6 +26,28 @@ TUNABLE_SETTINGS = ("backscatter_smoothing_px", "min_depth_m", "max_depth_m",
 TUNABLE = ("method",) + TUNABLE_SETTINGS
 
 
+#: the type of each parameter (cfg/Processing.cfg: str_t, int_t, double_t)
+TYPES = {"method": str, "backscatter_smoothing_px": int, "min_depth_m": float,
+         "max_depth_m": float, "min_amplitude_dn": float, "confidence_tolerance_m": float}
+
+
+def coerce(name: str, value):
+    """``value`` of parameter ``name`` as its type (a value set on the parameter server by
+    hand, before the node starts); raises ConfigError if it is not one."""
+    t = TYPES[name]
+    if t is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{name}: {value!r} is not a string")
+        return value
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ConfigError(f"{name}: {value!r} is not a number")
+    if t is int:
+        if value != int(value):
+            raise ConfigError(f"{name}: {value!r} is not an integer")
+        return int(value)
+    return float(value)
+
+
 def current(method: str, settings: Settings) -> dict:
     """The tunable parameters' values of a node running ``method`` with ``settings``."""
     return {"method": method, **{k: getattr(settings, k) for k in TUNABLE_SETTINGS}}

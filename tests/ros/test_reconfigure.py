@@ -134,3 +134,17 @@ def test_a_respawned_node_keeps_the_tuned_values(system):
     after = _frames_after(depth, t, 3, timeout=120)
     assert len(after) == 3, system["launch"].output()[-3000:]
     assert all(np.nanmax(image_array(m)) <= limit + 1e-6 for m in after)
+
+
+def test_a_wrongly_typed_tuning_parameter_stops_the_node_with_one_error(master):
+    import subprocess
+    import sys
+    from pathlib import Path
+    exe = Path(__file__).resolve().parents[2] / "scripts" / "processing_node"
+    r = subprocess.run([sys.executable, str(exe), "__ns:=badtune",
+                        "__name:=processing", "_max_depth_m:=far"], env=master.env,
+                       capture_output=True, text=True, timeout=120)
+    out = r.stdout + r.stderr
+    assert r.returncode == 2, out[-3000:]
+    assert "max_depth_m: 'far' is not a number" in out
+    assert "Traceback" not in out
