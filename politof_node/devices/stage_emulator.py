@@ -68,58 +68,6 @@ _log = logging.getLogger(__name__)
 MAX_VELOCITY_DEG_S = 10.0       #: K10CR1 limit (HARDWARE.md; K10CR2: 20 deg/s)
 MAX_ACCELERATION_DEG_S2 = 20.0  #: acceleration limit used by QMI's K10CR1 driver
 DEFAULT_SERIAL = 55000123       #: serial numbers of K10CR1 units start with 55
-DIR_PREFIX = "k10cr1-emu-"      #: emulator directories (the port link) under the temp dir
-OWNER_FILE = "owner.pid"        #: in each: the pid of the process whose emulator it is
-
-
-# ---------------------------------------------------------------------------------------------
-# The emulator's directory (its port link) and those left behind by killed processes
-# ---------------------------------------------------------------------------------------------
-def _new_dir() -> str:
-    """A fresh emulator directory under the temp dir, with this process's pid recorded."""
-    d = tempfile.mkdtemp(prefix=DIR_PREFIX)
-    with open(os.path.join(d, OWNER_FILE), "w") as f:
-        f.write(f"{os.getpid()}\n")
-    return d
-
-
-def _pid_running(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:        # another user's process
-        return True
-    return True
-
-
-def remove_stale_dirs(tmp: Optional[str] = None) -> List[str]:
-    """Remove the emulator directories under ``tmp`` (default: the temp dir) whose owning
-    process no longer runs: what a process killed before :meth:`K10CR1Emulator.close` (a
-    ``kill -9`` of the driver) leaves.  A directory without a readable pid, or of a running
-    process, stays.  Returns the paths removed."""
-    tmp = tmp or tempfile.gettempdir()
-    try:
-        names = sorted(n for n in os.listdir(tmp) if n.startswith(DIR_PREFIX))
-    except OSError:
-        return []
-    removed = []
-    for name in names:
-        d = os.path.join(tmp, name)
-        if os.path.islink(d) or not os.path.isdir(d):
-            continue
-        try:
-            with open(os.path.join(d, OWNER_FILE)) as f:
-                pid = int(f.read().strip())
-        except (OSError, ValueError):
-            continue
-        if pid <= 0 or pid == os.getpid() or _pid_running(pid):
-            continue
-        shutil.rmtree(d, ignore_errors=True)
-        if not os.path.lexists(d):
-            _log.info("removed stale emulator directory %s (its process %d is gone)", d, pid)
-            removed.append(d)
-    return removed
 
 
 # ---------------------------------------------------------------------------------------------
@@ -237,6 +185,57 @@ def _wrap_i32(n: int) -> int:
 # ---------------------------------------------------------------------------------------------
 # The emulator
 # ---------------------------------------------------------------------------------------------
+DIR_PREFIX = "k10cr1-emu-"      #: emulator directories (the port link) under the temp dir
+OWNER_FILE = "owner.pid"        #: in each: the pid of the process whose emulator it is
+
+
+def _new_dir() -> str:
+    """A fresh emulator directory under the temp dir, with this process's pid recorded."""
+    d = tempfile.mkdtemp(prefix=DIR_PREFIX)
+    with open(os.path.join(d, OWNER_FILE), "w") as f:
+        f.write(f"{os.getpid()}\n")
+    return d
+
+
+def _pid_running(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:        # another user's process
+        return True
+    return True
+
+
+def remove_stale_dirs(tmp: Optional[str] = None) -> List[str]:
+    """Remove the emulator directories under ``tmp`` (default: the temp dir) whose owning
+    process no longer runs: what a process killed before :meth:`K10CR1Emulator.close` (a
+    ``kill -9`` of the driver) leaves.  A directory without a readable pid, or of a running
+    process, stays.  Returns the paths removed."""
+    tmp = tmp or tempfile.gettempdir()
+    try:
+        names = sorted(n for n in os.listdir(tmp) if n.startswith(DIR_PREFIX))
+    except OSError:
+        return []
+    removed = []
+    for name in names:
+        d = os.path.join(tmp, name)
+        if os.path.islink(d) or not os.path.isdir(d):
+            continue
+        try:
+            with open(os.path.join(d, OWNER_FILE)) as f:
+                pid = int(f.read().strip())
+        except (OSError, ValueError):
+            continue
+        if pid <= 0 or pid == os.getpid() or _pid_running(pid):
+            continue
+        shutil.rmtree(d, ignore_errors=True)
+        if not os.path.lexists(d):
+            _log.info("removed stale emulator directory %s (its process %d is gone)", d, pid)
+            removed.append(d)
+    return removed
+
+
 class K10CR1Emulator:
     """An emulated K10CR1 on a pseudo-terminal; see the module docstring for the model.
 

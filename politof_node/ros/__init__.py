@@ -2,8 +2,7 @@
 
 Modules: ``conversions`` (numpy <-> Image / PointCloud2 / CameraInfo, REP 103/118),
 ``taps`` (PolarTaps encode/decode with validation), ``params`` (rosparam -> config
-dataclasses, in one place), ``tuning`` (the checks of the processing node's live
-parameters, dynamic_reconfigure), ``latest`` (newest-frame-wins slots), ``diagnostics``
+dataclasses, in one place), ``latest`` (newest-frame-wins slots), ``diagnostics``
 (rate meters and counters for diagnostic_updater), ``processing`` (the processing core the
 processing node wraps), the node modules ``driver_node``, ``processing_node``,
 ``cloud_node``; ``harness`` (a roscore on a free port and roslaunch in a process group, for
