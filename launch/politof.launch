@@ -119,9 +119,11 @@
       <param name="allow_register_writes" value="$(arg allow_register_writes)"/>
     </node>
 
+    <!-- clear_params: a new launch starts from these values, not from those tuned live
+         (dynamic_reconfigure) in an earlier one; a respawn keeps the tuned ones -->
     <node if="$(arg processing_node)" pkg="politof_node" type="processing_node"
           name="processing" output="screen" respawn="$(arg respawn)"
-          respawn_delay="$(arg respawn_delay)">
+          respawn_delay="$(arg respawn_delay)" clear_params="true">
       <rosparam command="load" file="$(arg processing_node_config)"/>
       <param name="method" value="$(arg method)"/>
       <param name="calibration_file" value="$(arg calibration)"/>

@@ -74,7 +74,7 @@ frame: a fresh core with the new method and settings, whose scattering state res
 the next parallel + cross pair. A refused change (``min_depth_m >= max_depth_m``, an unknown
 method, ...) is logged with its reason and the previous values are returned to the client.
 The server keeps the values on the parameter server (``~max_depth_m`` ...), so a respawned
-node starts with the values tuned before.
+node starts with the values tuned before (politof.launch clears them for a new launch).
 
 Subscribes:
   ``taps`` (politof_node/PolarTaps)      raw taps at 0 (parallel) and 90 (cross) degrees

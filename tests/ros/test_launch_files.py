@@ -42,6 +42,14 @@ def _respawn(launch, *args):
     return {n.name: (n.respawn, n.respawn_delay) for n in cfg.nodes}
 
 
+def test_a_new_launch_clears_the_values_tuned_live():
+    from roslaunch.config import ROSLaunchConfig
+    from roslaunch.xmlloader import XmlLoader
+    cfg = ROSLaunchConfig()
+    XmlLoader().load(str(LAUNCH / "politof.launch"), cfg, argv=["roslaunch"], verbose=False)
+    assert "/camera/processing/" in cfg.clear_params
+
+
 def test_respawn_default_follows_the_hardware_argument():
     assert _respawn("politof.launch") == {"driver": (False, 1.0), "processing": (False, 1.0),
                                          "cloud": (False, 1.0)}

@@ -136,6 +136,22 @@ def test_a_respawned_node_keeps_the_tuned_values(system):
     assert all(np.nanmax(image_array(m)) <= limit + 1e-6 for m in after)
 
 
+def test_a_new_launch_starts_from_the_files_not_the_tuned_values(system):
+    from dynamic_reconfigure.client import Client
+    cfg = system["client"].update_configuration({"max_depth_m": 1.0})
+    assert cfg["max_depth_m"] == pytest.approx(1.0)
+    system["launch"].stop()
+    again = Launch(system["master"], "sim.launch", ns=NS, binning=4, mode="pair",
+                   cloud="false").start()
+    try:
+        t = time.monotonic()
+        assert _frames_after(system["depth"], t, 1, timeout=120), again.output()[-3000:]
+        cfg = Client(NODE, timeout=30).get_configuration(timeout=10)
+        assert cfg["max_depth_m"] == pytest.approx(1.8) and cfg["method"] == "polarimetric"
+    finally:
+        again.stop()
+
+
 def test_a_wrongly_typed_tuning_parameter_stops_the_node_with_one_error(master):
     import subprocess
     import sys
