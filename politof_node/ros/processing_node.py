@@ -237,7 +237,6 @@ class ProcessingNode:
         self._diag_thread = threading.Thread(target=self._diag_loop, name="diagnostics",
                                              daemon=True)
         self._diag_thread.start()
-        self._start_reconfigure()
         from .conversions import RECV_BUFF_SIZE
         self.sub = rospy.Subscriber("taps", PolarTaps, self._on_taps,
                                     queue_size=cfg.queue_size, buff_size=RECV_BUFF_SIZE,
@@ -252,17 +251,14 @@ class ProcessingNode:
                               self._state_executor, c.robust)
 
     # -- live tuning (dynamic_reconfigure) ---------------------------------------------------
-    def _start_reconfigure(self) -> None:
-        """The dynamic_reconfigure server; it starts from the parameters already on the
-        parameter server (values tuned before a respawn), the node's own otherwise.
-        Raises ConfigError for such a parameter of the wrong type."""
+    def start_reconfigure(self) -> None:
+        """Start the dynamic_reconfigure server (``main`` does, after the constructor) from
+        the node's method and settings."""
         import rospy
         from dynamic_reconfigure.server import Server
         from politof_node.cfg import ProcessingConfig
-        from .tuning import coerce, current
+        from .tuning import current
         for k, v in current(*self._tuned).items():
-            if rospy.has_param("~" + k):
-                v = coerce(k, rospy.get_param("~" + k))
             rospy.set_param("~" + k, v)
         self.reconfigure = Server(ProcessingConfig, self._reconfigure)
 
@@ -590,13 +586,16 @@ def _robust_summary(core: ProcessingCore) -> str:
 def main(argv=None) -> int:
     import rospy
     from .params import config_from_params
-    from .tuning import TUNABLE_SETTINGS
+    from .tuning import TUNABLE_SETTINGS, coerce, tuned
     rospy.init_node("processing_node", argv=argv)
     try:
-        # the live-tuned settings (dynamic_reconfigure keeps them as private parameters)
-        # reach the settings through the server's first callback
         cfg = config_from_params(ProcessingNodeConfig, ignore=TUNABLE_SETTINGS)
         calib, settings = load_processing_config(cfg)
+        # values tuned live before a respawn: dynamic_reconfigure keeps them as private
+        # parameters (a new launch clears them)
+        kept = {k: coerce(k, rospy.get_param("~" + k)) for k in TUNABLE_SETTINGS
+                if rospy.has_param("~" + k)}
+        _, settings = tuned(cfg.method, settings, kept)
         if not cfg.gil_switch_interval_s > 0:
             raise ConfigError("gil_switch_interval_s: must be > 0")
         sys.setswitchinterval(cfg.gil_switch_interval_s)
@@ -606,6 +605,7 @@ def main(argv=None) -> int:
                 rospy.logwarn("processing_node: fast_receive: this rospy's subscriber "
                               "already reads from the socket itself; left as it is")
         node = ProcessingNode(cfg, calib, settings)
+        node.start_reconfigure()
     except (ConfigError, ValueError) as e:
         rospy.logfatal(f"processing_node: {e}")
         return 2
