@@ -19,6 +19,8 @@
 
   Hardware:   roslaunch politof_node politof.launch sim:=false
                   stage_url:=serial://55000123 sensor_url:=usb://...
+              with the udev rules (sudo bash tools/install_udev.sh):
+                  hw_stage_url:=serial:///dev/politof_stage hw_sensor_url:=usb://1209:0001/SERIAL
   Emulated:   roslaunch politof_node politof.launch            (sim:=true is the default)
 -->
 <launch>
@@ -37,8 +39,8 @@
        rendered at that size) -->
   <arg name="binning" default="1"/>
   <arg name="time_scale" default="20"/>
-  <!-- hardware URLs (sim:=false): the K10CR1 by USB serial number (or serial:///dev/ttyUSB0),
-       the sensor's USB bridge -->
+  <!-- hardware URLs (sim:=false): the K10CR1 by USB serial number (or a path:
+       serial:///dev/politof_stage with udev/99-politof.rules), the sensor's USB bridge -->
   <arg name="hw_stage_url" default="serial://55000123"/>
   <arg name="hw_sensor_url" default="usb://"/>
   <!-- explicit device URLs; empty = chosen by `sim` from the args above -->
