@@ -17,10 +17,19 @@ import numpy as np
 
 DEFAULT_STAGE_URL = "sim://stage?world=cli&time_scale=20"
 DEFAULT_SENSOR_URL = "sim://sensor?world=cli&scene=0&fog=thick"
+#: largest |angle| [deg] ``politof stage move`` takes (one turn either way; finite)
+MAX_STAGE_MOVE_DEG = 360.0
 
 
 def _floats(text: str) -> List[float]:
     return [float(x) for x in text.split(",") if x.strip()]
+
+
+def _check_angles(angles) -> List[float]:
+    """``angles`` [deg] as floats, each finite and within +-:data:`MAX_STAGE_MOVE_DEG`, checked
+    before any device is opened (LimitError names the bad one)."""
+    from .stage import check_move_angle
+    return [check_move_angle(x, MAX_STAGE_MOVE_DEG) for x in angles]
 
 
 def cmd_devices(a) -> int:
@@ -63,17 +72,18 @@ def cmd_devices(a) -> int:
 
 def cmd_stage(a) -> int:
     from .stage import open_stage
+    if a.action == "move" and a.angle is None:
+        raise ValueError("stage move: give the angle in degrees")
+    angle = _check_angles([a.angle])[0] if a.action == "move" else None
     with open_stage(a.stage) as st:
         info = st.info
         print(f"{info.model} serial {info.serial}, firmware {info.firmware}")
         if a.action == "home":
             st.home()
         elif a.action == "move":
-            if a.angle is None:
-                raise ValueError("stage move: give the angle in degrees")
             if not st.status().homed:
                 st.home()
-            measured = st.move_to(a.angle)
+            measured = st.move_to(angle)
             print(f"moved to {measured:.3f} deg")
         s = st.status()
         print(f"position {s.position_deg:.3f} deg, homed {s.homed}, moving {s.moving}, "
@@ -91,6 +101,7 @@ def cmd_capture(a) -> int:
     from .stage import open_stage
     cal = load_calibration(a.config)
     freqs = a.fmod
+    _check_angles(a.angles)
     seq_cfg = SequencerConfig(mode="list", angles_deg=a.angles, settle_s=a.settle,
                               polarizer_zero_deg=cal.polarizer_zero_deg)
     caps = []
@@ -141,13 +152,15 @@ def add_commands(sub) -> None:
 
     p = sub.add_parser("stage", help="home, move or query the polarizer rotation stage")
     p.add_argument("action", choices=["status", "home", "move"])
-    p.add_argument("angle", nargs="?", type=float, help="stage angle [deg] for move")
+    p.add_argument("angle", nargs="?",
+                   help=f"stage angle [deg] for move, within +-{MAX_STAGE_MOVE_DEG:g}")
     p.add_argument("--stage", default=DEFAULT_STAGE_URL, help="stage URL (sim://, serial://)")
     p.set_defaults(fn=cmd_stage)
 
     p = sub.add_parser("capture", help="capture taps + ambient at polarizer angles into a file")
     p.add_argument("--angles", type=_floats, default=[90.0, 0.0],
-                   help="polarizer angles relative to the source polarizer [deg]")
+                   help="polarizer angles relative to the source polarizer [deg], within "
+                        f"+-{MAX_STAGE_MOVE_DEG:g}")
     p.add_argument("--out", required=True)
     p.add_argument("--stage", default=DEFAULT_STAGE_URL)
     p.add_argument("--sensor", default=DEFAULT_SENSOR_URL)

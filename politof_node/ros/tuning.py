@@ -3,10 +3,10 @@ ROS.
 
 The options users tune on the robot: the depth ``method`` and the estimator settings in
 :data:`TUNABLE_SETTINGS`. A change is checked as a whole before the node uses it: the
-settings must make a valid :class:`~politof_node.config.Settings` (``min_depth_m <
-max_depth_m``, an integer smoothing radius >= 0) with a positive confidence tolerance and a
-non-negative amplitude threshold; an unknown method is refused by the core that would run
-it (the node builds it before accepting the change). A refused change raises
+settings must make a valid :class:`~politof_node.config.Settings` (finite numbers,
+``min_depth_m < max_depth_m``, an integer smoothing radius >= 0, a positive confidence
+tolerance, a non-negative amplitude threshold); an unknown method is refused by the core
+that would run it (the node builds it before accepting the change). A refused change raises
 :class:`~politof_node.config.ConfigError` naming the parameter and the reason.
 """
 from __future__ import annotations
@@ -65,13 +65,7 @@ def tuned(method: str, settings: Settings, request: Mapping) -> Tuple[str, Setti
         px = changes["backscatter_smoothing_px"]
         if isinstance(px, float) and px.is_integer():
             changes["backscatter_smoothing_px"] = int(px)
-    tol = changes.get("confidence_tolerance_m", settings.confidence_tolerance_m)
-    if not tol > 0:
-        raise ConfigError(f"confidence_tolerance_m: must be > 0, got {tol}")
-    amp = changes.get("min_amplitude_dn", settings.min_amplitude_dn)
-    if not amp >= 0:
-        raise ConfigError(f"min_amplitude_dn: must be >= 0, got {amp}")
-    try:
+    try:            # Settings checks the values together
         new_settings = dataclasses.replace(settings, **changes)
     except TypeError as e:
         raise ConfigError(str(e)) from None
