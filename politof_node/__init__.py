@@ -14,9 +14,14 @@ pyserial and pyusb only, never rospy):
 - ``methods``      every depth method by name, with the same two steps (``registry``): the
                    estimator, conventional ToF, the robust variants and the ``baselines``
 - ``dehaze``       instant dehazing with polarization (second seed paper)
+- ``stream``       the streaming core: pairs parallel and cross frames, keeps the newest state
 - ``sim``          physical simulator of foggy polarimetric captures with ground truth
 - ``devices``      K10CR1 stage (APT) and MLX75027 sensor (USB bridge) drivers and emulators
 - ``calibration``  procedures that measure every constant the estimator needs
+- ``regions``      the image regions depth is scored on (the seed paper's centre crop)
+- ``evaluate``     depth accuracy against ground truth, tables and figures
+- ``cli``          the ``politof`` command and the offline tools behind it (calibration
+                   commands, ablation, timing, speed benchmark, paired report)
 - ``ros``          thin ROS 1 node shells (the only modules that import rospy)
 """
 
