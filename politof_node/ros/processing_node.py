@@ -183,7 +183,7 @@ class ProcessingNode:
         self.core = self._new_core(cfg.method, settings, calib)
         self._tune_lock = threading.Lock()
         self._tuned = (cfg.method, settings)     # the values accepted last
-        self._next_core = None                   # a core with them, for the next frame
+        self._next_core = None                   # (method, core) with them, for the next frame
         self.slots = LatestSlots(["parallel", "cross"])
         self.malformed = Counts(REASONS + ("processing_error",))
         self.rate_in = RateMeter()
@@ -274,7 +274,7 @@ class ProcessingNode:
             try:
                 new = tuned(method, settings, config)
                 if new != self._tuned:
-                    self._next_core = self._new_core(*new)
+                    self._next_core = (new[0], self._new_core(*new))
                     self._tuned = new
                     rospy.loginfo(f"processing_node: from the next frame on: "
                                   f"{current(*new)}")
@@ -286,11 +286,11 @@ class ProcessingNode:
     def _adopt_tuning(self) -> None:
         """Run the next frames on the core of the last accepted change, if there is one."""
         with self._tune_lock:
-            core, self._next_core = self._next_core, None
-        if core is not None:
-            self.core = core
-            self.cfg = dataclasses.replace(self.cfg, method=core.method)
-            self._robust_summary = _robust_summary(core)
+            pending, self._next_core = self._next_core, None
+        if pending is not None:
+            method, self.core = pending
+            self.cfg = dataclasses.replace(self.cfg, method=method)
+            self._robust_summary = _robust_summary(self.core)
 
     # -- callback: classify and hand over, nothing else ---------------------------------------
     def _on_taps(self, msg) -> None:
