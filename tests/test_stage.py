@@ -253,9 +253,10 @@ def test_home_without_homed_message(stages):
 
 
 def test_home_right_after_enable_is_ignored_by_the_device():
-    # real timing: the controller ignores MOVE_HOME within 1 s of the enable; a driver that
-    # does not wait gets a typed error (not a hang), one that waits homes.
-    with K10CR1Emulator(time_scale=1.0, power_on_angle_deg=0.2) as emu:
+    # real timing: the controller ignores MOVE_HOME within 1 s of enabling a disabled
+    # channel; a driver that does not wait gets a typed error (not a hang), one that waits
+    # homes.
+    with K10CR1Emulator(time_scale=1.0, power_on_angle_deg=0.2, enabled=False) as emu:
         with K10CR1(emu.port, config=StageConfig(enable_settle_s=0.0)) as st:
             t0 = time.monotonic()
             with pytest.raises(DeviceFault, match="not carried out"):
@@ -265,6 +266,16 @@ def test_home_right_after_enable_is_ignored_by_the_device():
         with K10CR1(emu.port) as st:
             st.home()
             assert emu.homed
+
+
+def test_home_right_after_a_redundant_enable_is_carried_out():
+    # the channel is enabled at power-on: the driver's enable is no transition, so a
+    # MOVE_HOME straight after it homes (real timing)
+    with K10CR1Emulator(time_scale=1.0, power_on_angle_deg=0.2) as emu:
+        with K10CR1(emu.port, config=StageConfig(enable_settle_s=0.0)) as st:
+            st.home()
+            assert emu.homed
+            assert emu.ignored["home_too_soon_after_enable"] == 0
 
 
 def test_home_params_lost_would_never_finish():

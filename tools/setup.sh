@@ -40,15 +40,17 @@ if [ ! -f "$stamp_dir/apt-$apt_key" ] || ! command -v roscore >/dev/null; then
   touch "$stamp_dir/apt-$apt_key"
 fi
 
+# requirements.txt, then requirements-test.txt (third-party clients the tests run against)
 req="$here/requirements.txt"
-req_key="$(sha1sum "$req" | cut -c1-12)"
+req_test="$here/requirements-test.txt"
+req_key="$(cat "$req" "$req_test" | sha1sum | cut -c1-12)"
 if [ ! -x "$venv/bin/python" ] || [ ! -f "$stamp_dir/pip-$req_key" ]; then
   if [ ! -x "$venv/bin/python" ]; then
     log "venv: creating $venv from Debian's /usr/bin/python3"
     /usr/bin/python3 -m venv --system-site-packages "$venv"
   fi
-  log "pip: installing requirements.txt"
-  "$venv/bin/python" -m pip install -q --disable-pip-version-check -r "$req"
+  log "pip: installing requirements.txt and requirements-test.txt"
+  "$venv/bin/python" -m pip install -q --disable-pip-version-check -r "$req" -r "$req_test"
   touch "$stamp_dir/pip-$req_key"
 fi
 

@@ -59,20 +59,47 @@ MOD_SET_CHANENABLESTATE = 0x0210  # [APT p.21]
 MOD_REQ_CHANENABLESTATE = 0x0211  # [APT p.21]
 MOD_GET_CHANENABLESTATE = 0x0212  # [APT p.22]
 MOD_IDENTIFY = 0x0223             # [APT p.20]
+MOT_SET_ENCCOUNTER = 0x0409       # [APT p.37]
+MOT_REQ_ENCCOUNTER = 0x040A       # [APT p.37]
+MOT_GET_ENCCOUNTER = 0x040B       # [APT p.38]
+MOT_SET_POSCOUNTER = 0x0410       # [APT p.36]
+MOT_REQ_POSCOUNTER = 0x0411       # [APT p.36]
+MOT_GET_POSCOUNTER = 0x0412       # [APT p.36]
 MOT_SET_VELPARAMS = 0x0413        # [APT p.39]
 MOT_REQ_VELPARAMS = 0x0414        # [APT p.40]
 MOT_GET_VELPARAMS = 0x0415        # [APT p.40]
+MOT_SET_JOGPARAMS = 0x0416        # [APT p.41]
+MOT_REQ_JOGPARAMS = 0x0417        # [APT p.42]
+MOT_GET_JOGPARAMS = 0x0418        # [APT p.42]
+MOT_SET_LIMSWITCHPARAMS = 0x0423  # [APT p.51]
+MOT_REQ_LIMSWITCHPARAMS = 0x0424  # [APT p.52]
+MOT_GET_LIMSWITCHPARAMS = 0x0425  # [APT p.52]
+MOT_SET_POWERPARAMS = 0x0426      # [APT p.44]
+MOT_REQ_POWERPARAMS = 0x0427      # [APT p.45]
+MOT_GET_POWERPARAMS = 0x0428      # [APT p.45]
 MOT_REQ_STATUSBITS = 0x0429       # [APT p.99]
 MOT_GET_STATUSBITS = 0x042A       # [APT p.99]
+MOT_SET_GENMOVEPARAMS = 0x043A    # [APT p.46]
+MOT_REQ_GENMOVEPARAMS = 0x043B    # [APT p.46]
+MOT_GET_GENMOVEPARAMS = 0x043C    # [APT p.46]
 MOT_SET_HOMEPARAMS = 0x0440       # [APT p.49]
 MOT_REQ_HOMEPARAMS = 0x0441       # [APT p.50]
 MOT_GET_HOMEPARAMS = 0x0442       # [APT p.50]
 MOT_MOVE_HOME = 0x0443            # [APT p.53]
 MOT_MOVE_HOMED = 0x0444           # [APT p.53]
+MOT_SET_MOVERELPARAMS = 0x0445    # [APT p.47]
+MOT_REQ_MOVERELPARAMS = 0x0446    # [APT p.47]
+MOT_GET_MOVERELPARAMS = 0x0447    # [APT p.47]
+MOT_MOVE_RELATIVE = 0x0448        # [APT p.54-55]
+MOT_SET_MOVEABSPARAMS = 0x0450    # [APT p.48]
+MOT_REQ_MOVEABSPARAMS = 0x0451    # [APT p.48]
+MOT_GET_MOVEABSPARAMS = 0x0452    # [APT p.48]
 MOT_MOVE_ABSOLUTE = 0x0453        # [APT p.57-58]
+MOT_MOVE_VELOCITY = 0x0457        # [APT p.60]
 MOT_MOVE_COMPLETED = 0x0464       # [APT p.56]
 MOT_MOVE_STOP = 0x0465            # [APT p.61]
 MOT_MOVE_STOPPED = 0x0466         # [APT p.62]
+MOT_MOVE_JOG = 0x046A             # [APT p.59]
 MOT_SUSPEND_ENDOFMOVEMSGS = 0x046B  # [APT p.100]
 MOT_RESUME_ENDOFMOVEMSGS = 0x046C   # [APT p.101]
 MOT_REQ_STATUSUPDATE = 0x0480     # [APT p.96]
@@ -80,17 +107,29 @@ MOT_GET_STATUSUPDATE = 0x0481     # [APT p.95]
 MOT_REQ_DCSTATUSUPDATE = 0x0490   # [APT p.98]
 MOT_GET_DCSTATUSUPDATE = 0x0491   # [APT p.97]
 MOT_ACK_DCSTATUSUPDATE = 0x0492   # [APT p.98]
+MOT_SET_POTPARAMS = 0x04B0        # [APT p.70]  control-panel settings: the emulator
+MOT_REQ_POTPARAMS = 0x04B1        # [APT p.72]  stores and returns their data packets
+MOT_GET_POTPARAMS = 0x04B2        # [APT p.72]  without decoding them
+MOT_SET_AVMODES = 0x04B3          # [APT p.68]
+MOT_REQ_AVMODES = 0x04B4          # [APT p.69]
+MOT_GET_AVMODES = 0x04B5          # [APT p.69]
+MOT_SET_BUTTONPARAMS = 0x04B6     # [APT p.73]
+MOT_REQ_BUTTONPARAMS = 0x04B7     # [APT p.74]
+MOT_GET_BUTTONPARAMS = 0x04B8     # [APT p.74]
+MOT_SET_EEPROMPARAMS = 0x04B9     # [APT p.75]
 
 # ---------------------------------------------------------------------------------------------
 # Status bits [APT p.95-98]
 # ---------------------------------------------------------------------------------------------
 STATUS_LIMIT_FWD = 0x00000001      #: forward (CW) hardware limit switch active
 STATUS_LIMIT_REV = 0x00000002      #: reverse (CCW) hardware limit switch active
+STATUS_SOFT_LIMIT_FWD = 0x00000004  #: forward (CW) software limit active [APT p.95]
+STATUS_SOFT_LIMIT_REV = 0x00000008  #: reverse (CCW) software limit active [APT p.95]
 STATUS_MOVING_FWD = 0x00000010     #: in motion, moving forward (CW)
 STATUS_MOVING_REV = 0x00000020     #: in motion, moving reverse (CCW)
 STATUS_JOGGING_FWD = 0x00000040
 STATUS_JOGGING_REV = 0x00000080
-STATUS_MOTOR_CONNECTED = 0x00000100
+STATUS_MOTOR_CONNECTED = 0x00000100  #: motor connected [APT p.95] (stepper status table)
 STATUS_HOMING = 0x00000200
 STATUS_HOMED = 0x00000400
 STATUS_TRACKING = 0x00001000
@@ -106,6 +145,10 @@ ENABLE = 0x01           #: [APT p.21]
 DISABLE = 0x02
 STOP_IMMEDIATE = 0x01   #: [APT p.61]
 STOP_PROFILED = 0x02
+JOG_FORWARD = 0x01      #: MOVE_JOG / MOVE_VELOCITY direction byte [APT p.59-60]
+JOG_REVERSE = 0x02
+JOG_CONTINUOUS = 1      #: jog mode word [APT p.41]
+JOG_SINGLE_STEP = 2
 HOME_DIR_FORWARD = 1    #: home direction word (K10CR1 homes in reverse)
 HOME_DIR_REVERSE = 2
 HOME_LIMIT_REVERSE = 1  #: limit switch word used for homing (K10CR1: hardware reverse)
@@ -692,6 +735,370 @@ class GetDcStatusUpdate(Message):
         return cls(chan=chan, position=pos, velocity=vel, status_bits=bits)
 
 
+# -- counters, jog / limit / power / move parameters, further moves [APT p.36-60] ---------------
+@dataclass(frozen=True)
+class _ChanLong(Message):
+    """Chan word then one signed long named by ``_FIELD`` (6-byte data packet)."""
+    _FIELD: ClassVar[str] = ""
+    _S: ClassVar[struct.Struct] = struct.Struct("<Hl")
+
+    def _payload(self):
+        _check_range("chan", self.chan, 0, 0xFFFF)
+        value = getattr(self, self._FIELD)
+        _check_range(self._FIELD, value, I32_MIN, I32_MAX)
+        return self._S.pack(self.chan, value)
+
+    @classmethod
+    def _from_data(cls, data):
+        chan, value = cls._S.unpack(data)
+        return cls(**{"chan": chan, cls._FIELD: value})
+
+
+@dataclass(frozen=True)
+class _PosCounter(_ChanLong):
+    """The live position counter [microsteps] [APT p.36]."""
+    chan: int = CHAN1
+    position: int = 0
+    _FIELD: ClassVar[str] = "position"
+
+
+@dataclass(frozen=True)
+class SetPosCounter(_PosCounter):
+    """MGMSG_MOT_SET_POSCOUNTER: set the counter without moving [APT p.36]."""
+    msg_id: ClassVar[int] = MOT_SET_POSCOUNTER
+
+
+@dataclass(frozen=True)
+class ReqPosCounter(_ChanOnly):
+    """MGMSG_MOT_REQ_POSCOUNTER [APT p.36]."""
+    msg_id: ClassVar[int] = MOT_REQ_POSCOUNTER
+
+
+@dataclass(frozen=True)
+class GetPosCounter(_PosCounter):
+    """MGMSG_MOT_GET_POSCOUNTER [APT p.36]."""
+    msg_id: ClassVar[int] = MOT_GET_POSCOUNTER
+    TO_HOST: ClassVar[bool] = True
+
+
+@dataclass(frozen=True)
+class _EncCounter(_ChanLong):
+    """The encoder counter [APT p.37] (the K10CR1 has no encoder: a stored value)."""
+    chan: int = CHAN1
+    enc_count: int = 0
+    _FIELD: ClassVar[str] = "enc_count"
+
+
+@dataclass(frozen=True)
+class SetEncCounter(_EncCounter):
+    """MGMSG_MOT_SET_ENCCOUNTER [APT p.37]."""
+    msg_id: ClassVar[int] = MOT_SET_ENCCOUNTER
+
+
+@dataclass(frozen=True)
+class ReqEncCounter(_ChanOnly):
+    """MGMSG_MOT_REQ_ENCCOUNTER [APT p.37] (the page prints the header as ``11 04``, the
+    POSCOUNTER id: a misprint, the id is 0x040A)."""
+    msg_id: ClassVar[int] = MOT_REQ_ENCCOUNTER
+
+
+@dataclass(frozen=True)
+class GetEncCounter(_EncCounter):
+    """MGMSG_MOT_GET_ENCCOUNTER [APT p.38]."""
+    msg_id: ClassVar[int] = MOT_GET_ENCCOUNTER
+    TO_HOST: ClassVar[bool] = True
+
+
+@dataclass(frozen=True)
+class _GenMoveParams(_ChanLong):
+    """General move parameters: the backlash distance [microsteps] [APT p.46]."""
+    chan: int = CHAN1
+    backlash: int = 0
+    _FIELD: ClassVar[str] = "backlash"
+
+
+@dataclass(frozen=True)
+class SetGenMoveParams(_GenMoveParams):
+    """MGMSG_MOT_SET_GENMOVEPARAMS [APT p.46]."""
+    msg_id: ClassVar[int] = MOT_SET_GENMOVEPARAMS
+
+
+@dataclass(frozen=True)
+class ReqGenMoveParams(_ChanOnly):
+    """MGMSG_MOT_REQ_GENMOVEPARAMS [APT p.46]."""
+    msg_id: ClassVar[int] = MOT_REQ_GENMOVEPARAMS
+
+
+@dataclass(frozen=True)
+class GetGenMoveParams(_GenMoveParams):
+    """MGMSG_MOT_GET_GENMOVEPARAMS [APT p.46]."""
+    msg_id: ClassVar[int] = MOT_GET_GENMOVEPARAMS
+    TO_HOST: ClassVar[bool] = True
+
+
+@dataclass(frozen=True)
+class _MoveRelParams(_ChanLong):
+    """Relative move distance [microsteps] for the short MOVE_RELATIVE [APT p.47]."""
+    chan: int = CHAN1
+    distance: int = 0
+    _FIELD: ClassVar[str] = "distance"
+
+
+@dataclass(frozen=True)
+class SetMoveRelParams(_MoveRelParams):
+    """MGMSG_MOT_SET_MOVERELPARAMS [APT p.47]."""
+    msg_id: ClassVar[int] = MOT_SET_MOVERELPARAMS
+
+
+@dataclass(frozen=True)
+class ReqMoveRelParams(_ChanOnly):
+    """MGMSG_MOT_REQ_MOVERELPARAMS [APT p.47]."""
+    msg_id: ClassVar[int] = MOT_REQ_MOVERELPARAMS
+
+
+@dataclass(frozen=True)
+class GetMoveRelParams(_MoveRelParams):
+    """MGMSG_MOT_GET_MOVERELPARAMS [APT p.47]."""
+    msg_id: ClassVar[int] = MOT_GET_MOVERELPARAMS
+    TO_HOST: ClassVar[bool] = True
+
+
+@dataclass(frozen=True)
+class _MoveAbsParams(_ChanLong):
+    """Absolute move position [microsteps] for the short MOVE_ABSOLUTE [APT p.48]."""
+    chan: int = CHAN1
+    position: int = 0
+    _FIELD: ClassVar[str] = "position"
+
+
+@dataclass(frozen=True)
+class SetMoveAbsParams(_MoveAbsParams):
+    """MGMSG_MOT_SET_MOVEABSPARAMS [APT p.48]."""
+    msg_id: ClassVar[int] = MOT_SET_MOVEABSPARAMS
+
+
+@dataclass(frozen=True)
+class ReqMoveAbsParams(_ChanOnly):
+    """MGMSG_MOT_REQ_MOVEABSPARAMS [APT p.48]."""
+    msg_id: ClassVar[int] = MOT_REQ_MOVEABSPARAMS
+
+
+@dataclass(frozen=True)
+class GetMoveAbsParams(_MoveAbsParams):
+    """MGMSG_MOT_GET_MOVEABSPARAMS [APT p.48]."""
+    msg_id: ClassVar[int] = MOT_GET_MOVEABSPARAMS
+    TO_HOST: ClassVar[bool] = True
+
+
+@dataclass(frozen=True)
+class _JogParams(Message):
+    """Jog parameters, 22 bytes [APT p.41-42]: Chan word, JogMode word (1 continuous, 2
+    single step), StepSize long [microsteps], MinVel long (0), Acceleration long, MaxVel
+    long (APT units), StopMode word (1 immediate, 2 profiled)."""
+    chan: int = CHAN1
+    jog_mode: int = JOG_SINGLE_STEP
+    step_size: int = 0
+    min_velocity: int = 0
+    acceleration: int = 0
+    max_velocity: int = 0
+    stop_mode: int = STOP_PROFILED
+    _S: ClassVar[struct.Struct] = struct.Struct("<HHllllH")
+
+    def _payload(self):
+        for name in ("chan", "jog_mode", "stop_mode"):
+            _check_range(name, getattr(self, name), 0, 0xFFFF)
+        for name in ("step_size", "min_velocity", "acceleration", "max_velocity"):
+            _check_range(name, getattr(self, name), I32_MIN, I32_MAX)
+        return self._S.pack(self.chan, self.jog_mode, self.step_size, self.min_velocity,
+                            self.acceleration, self.max_velocity, self.stop_mode)
+
+    @classmethod
+    def _from_data(cls, data):
+        chan, mode, step, vmin, acc, vmax, stop = cls._S.unpack(data)
+        return cls(chan=chan, jog_mode=mode, step_size=step, min_velocity=vmin,
+                   acceleration=acc, max_velocity=vmax, stop_mode=stop)
+
+
+@dataclass(frozen=True)
+class SetJogParams(_JogParams):
+    """MGMSG_MOT_SET_JOGPARAMS [APT p.41]."""
+    msg_id: ClassVar[int] = MOT_SET_JOGPARAMS
+
+
+@dataclass(frozen=True)
+class ReqJogParams(_ChanOnly):
+    """MGMSG_MOT_REQ_JOGPARAMS [APT p.42]."""
+    msg_id: ClassVar[int] = MOT_REQ_JOGPARAMS
+
+
+@dataclass(frozen=True)
+class GetJogParams(_JogParams):
+    """MGMSG_MOT_GET_JOGPARAMS [APT p.42]."""
+    msg_id: ClassVar[int] = MOT_GET_JOGPARAMS
+    TO_HOST: ClassVar[bool] = True
+
+
+@dataclass(frozen=True)
+class _PowerParams(Message):
+    """Phase powers, 6 bytes [APT p.44]: Chan word, RestFactor word, MoveFactor word
+    (percent of full power, 1-100)."""
+    chan: int = CHAN1
+    rest_factor: int = 0
+    move_factor: int = 0
+    _S: ClassVar[struct.Struct] = struct.Struct("<HHH")
+
+    def _payload(self):
+        for name in ("chan", "rest_factor", "move_factor"):
+            _check_range(name, getattr(self, name), 0, 0xFFFF)
+        return self._S.pack(self.chan, self.rest_factor, self.move_factor)
+
+    @classmethod
+    def _from_data(cls, data):
+        chan, rest, move = cls._S.unpack(data)
+        return cls(chan=chan, rest_factor=rest, move_factor=move)
+
+
+@dataclass(frozen=True)
+class SetPowerParams(_PowerParams):
+    """MGMSG_MOT_SET_POWERPARAMS [APT p.44]."""
+    msg_id: ClassVar[int] = MOT_SET_POWERPARAMS
+
+
+@dataclass(frozen=True)
+class ReqPowerParams(_ChanOnly):
+    """MGMSG_MOT_REQ_POWERPARAMS [APT p.45]."""
+    msg_id: ClassVar[int] = MOT_REQ_POWERPARAMS
+
+
+@dataclass(frozen=True)
+class GetPowerParams(_PowerParams):
+    """MGMSG_MOT_GET_POWERPARAMS [APT p.45]."""
+    msg_id: ClassVar[int] = MOT_GET_POWERPARAMS
+    TO_HOST: ClassVar[bool] = True
+
+
+@dataclass(frozen=True)
+class _LimSwitchParams(Message):
+    """Limit switch parameters, 16 bytes [APT p.51-52]: Chan word, CW and CCW hard-limit
+    words, CW and CCW soft limits (unsigned long, microsteps), soft-limit mode word."""
+    chan: int = CHAN1
+    cw_hard_limit: int = 0
+    ccw_hard_limit: int = 0
+    cw_soft_limit: int = 0
+    ccw_soft_limit: int = 0
+    soft_limit_mode: int = 0
+    _S: ClassVar[struct.Struct] = struct.Struct("<HHHIIH")
+
+    def _payload(self):
+        for name in ("chan", "cw_hard_limit", "ccw_hard_limit", "soft_limit_mode"):
+            _check_range(name, getattr(self, name), 0, 0xFFFF)
+        for name in ("cw_soft_limit", "ccw_soft_limit"):
+            _check_range(name, getattr(self, name), 0, 0xFFFFFFFF)
+        return self._S.pack(self.chan, self.cw_hard_limit, self.ccw_hard_limit,
+                            self.cw_soft_limit, self.ccw_soft_limit, self.soft_limit_mode)
+
+    @classmethod
+    def _from_data(cls, data):
+        chan, cw, ccw, cws, ccws, mode = cls._S.unpack(data)
+        return cls(chan=chan, cw_hard_limit=cw, ccw_hard_limit=ccw, cw_soft_limit=cws,
+                   ccw_soft_limit=ccws, soft_limit_mode=mode)
+
+
+@dataclass(frozen=True)
+class SetLimSwitchParams(_LimSwitchParams):
+    """MGMSG_MOT_SET_LIMSWITCHPARAMS [APT p.51]."""
+    msg_id: ClassVar[int] = MOT_SET_LIMSWITCHPARAMS
+
+
+@dataclass(frozen=True)
+class ReqLimSwitchParams(_ChanOnly):
+    """MGMSG_MOT_REQ_LIMSWITCHPARAMS [APT p.52]."""
+    msg_id: ClassVar[int] = MOT_REQ_LIMSWITCHPARAMS
+
+
+@dataclass(frozen=True)
+class GetLimSwitchParams(_LimSwitchParams):
+    """MGMSG_MOT_GET_LIMSWITCHPARAMS [APT p.52]."""
+    msg_id: ClassVar[int] = MOT_GET_LIMSWITCHPARAMS
+    TO_HOST: ClassVar[bool] = True
+
+
+@dataclass(frozen=True)
+class MoveRelative(Message):
+    """MGMSG_MOT_MOVE_RELATIVE [APT p.54-55].
+
+    Long form: Chan word, relative distance long [microsteps].  ``distance=None`` is the
+    short form, which moves by the distance set with SET_MOVERELPARAMS."""
+    msg_id: ClassVar[int] = MOT_MOVE_RELATIVE
+    chan: int = CHAN1
+    distance: Optional[int] = None
+    _S: ClassVar[struct.Struct] = struct.Struct("<Hl")
+
+    def _payload(self):
+        if self.distance is None:
+            return (_u8("chan", self.chan), 0)
+        _check_range("chan", self.chan, 0, 0xFFFF)
+        _check_range("distance", self.distance, I32_MIN, I32_MAX)
+        return self._S.pack(self.chan, self.distance)
+
+    @classmethod
+    def _from_params(cls, p1, p2):
+        return cls(chan=p1, distance=None)
+
+    @classmethod
+    def _from_data(cls, data):
+        chan, dist = cls._S.unpack(data)
+        return cls(chan=chan, distance=dist)
+
+
+@dataclass(frozen=True)
+class _DirectionMove(Message):
+    """Header-only move with the channel in param1 and a direction byte in param2
+    (0x01 forward, 0x02 reverse)."""
+    chan: int = CHAN1
+    direction: int = JOG_FORWARD
+
+    def _payload(self):
+        return (_u8("chan", self.chan), _u8("direction", self.direction))
+
+    @classmethod
+    def _from_params(cls, p1, p2):
+        return cls(chan=p1, direction=p2)
+
+
+@dataclass(frozen=True)
+class MoveJog(_DirectionMove):
+    """MGMSG_MOT_MOVE_JOG: a jog with the jog parameters [APT p.59]."""
+    msg_id: ClassVar[int] = MOT_MOVE_JOG
+
+
+@dataclass(frozen=True)
+class MoveVelocity(_DirectionMove):
+    """MGMSG_MOT_MOVE_VELOCITY: move at the velocity parameters until MOVE_STOP [APT p.60]."""
+    msg_id: ClassVar[int] = MOT_MOVE_VELOCITY
+
+
+@dataclass(frozen=True)
+class SetEepromParams(Message):
+    """MGMSG_MOT_SET_EEPROMPARAMS: save the parameters set by ``msg_ident`` [APT p.75].
+
+    Data (4 bytes): Chan word, MsgID word."""
+    msg_id: ClassVar[int] = MOT_SET_EEPROMPARAMS
+    chan: int = CHAN1
+    msg_ident: int = 0
+    _S: ClassVar[struct.Struct] = struct.Struct("<HH")
+
+    def _payload(self):
+        _check_range("chan", self.chan, 0, 0xFFFF)
+        _check_range("msg_ident", self.msg_ident, 0, 0xFFFF)
+        return self._S.pack(self.chan, self.msg_ident)
+
+    @classmethod
+    def _from_data(cls, data):
+        chan, ident = cls._S.unpack(data)
+        return cls(chan=chan, msg_ident=ident)
+
+
 @dataclass(frozen=True)
 class UnknownMessage(Message):
     """A well-framed message whose id this codec does not know (passed through, not lost)."""
@@ -767,6 +1174,34 @@ DECODERS: Dict[int, Spec] = {s.cls.msg_id: s for s in (
     _spec(ReqDcStatusUpdate, short=True),
     _spec(GetDcStatusUpdate, lengths=(14,)),
     _spec(AckDcStatusUpdate, short=True),
+    _spec(SetPosCounter, lengths=(6,)),
+    _spec(ReqPosCounter, short=True),
+    _spec(GetPosCounter, lengths=(6,)),
+    _spec(SetEncCounter, lengths=(6,)),
+    _spec(ReqEncCounter, short=True),
+    _spec(GetEncCounter, lengths=(6,)),
+    _spec(SetGenMoveParams, lengths=(6,)),
+    _spec(ReqGenMoveParams, short=True),
+    _spec(GetGenMoveParams, lengths=(6,)),
+    _spec(SetMoveRelParams, lengths=(6,)),
+    _spec(ReqMoveRelParams, short=True),
+    _spec(GetMoveRelParams, lengths=(6,)),
+    _spec(SetMoveAbsParams, lengths=(6,)),
+    _spec(ReqMoveAbsParams, short=True),
+    _spec(GetMoveAbsParams, lengths=(6,)),
+    _spec(SetJogParams, lengths=(22,)),
+    _spec(ReqJogParams, short=True),
+    _spec(GetJogParams, lengths=(22,)),
+    _spec(SetPowerParams, lengths=(6,)),
+    _spec(ReqPowerParams, short=True),
+    _spec(GetPowerParams, lengths=(6,)),
+    _spec(SetLimSwitchParams, lengths=(16,)),
+    _spec(ReqLimSwitchParams, short=True),
+    _spec(GetLimSwitchParams, lengths=(16,)),
+    _spec(MoveRelative, short=True, lengths=(6,)),
+    _spec(MoveJog, short=True),
+    _spec(MoveVelocity, short=True),
+    _spec(SetEepromParams, lengths=(4,)),
 )}
 
 

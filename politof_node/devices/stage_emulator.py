@@ -49,13 +49,14 @@ import math
 import os
 import random
 import select
+import struct
 import shutil
 import tempfile
 import threading
 import time
 import tty
 from collections import Counter, deque
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Deque, List, Optional, Tuple
 
 from . import apt
@@ -65,6 +66,9 @@ _log = logging.getLogger(__name__)
 MAX_VELOCITY_DEG_S = 10.0       #: K10CR1 limit (HARDWARE.md; K10CR2: 20 deg/s)
 MAX_ACCELERATION_DEG_S2 = 20.0  #: acceleration limit used by QMI's K10CR1 driver
 DEFAULT_SERIAL = 55000123       #: serial numbers of K10CR1 units start with 55
+_ENDLESS_DEG = 1.0e7            #: target distance of moves that only MOVE_STOP ends [deg]
+#: control-panel SET ids and their data lengths [APT p.68-74]; REQ = SET + 1, GET = SET + 2
+_PANEL_SETS = {apt.MOT_SET_AVMODES: 4, apt.MOT_SET_POTPARAMS: 26, apt.MOT_SET_BUTTONPARAMS: 16}
 
 
 # ---------------------------------------------------------------------------------------------
@@ -310,6 +314,22 @@ class K10CR1Emulator:
         self._vel = (0, apt.deg_s2_to_apt_acceleration(10.0), apt.deg_s_to_apt_velocity(10.0))
         home_vel = 0 if self.lose_home_params else apt.deg_s_to_apt_velocity(5.0)
         self._home = (apt.HOME_DIR_REVERSE, apt.HOME_LIMIT_REVERSE, home_vel, 0)
+        # parameters a host can set and read back; power-on values are this emulator's
+        # choice (the K10CR1's factory values are not known here), except the phase powers,
+        # which are the APTServer defaults the document quotes [APT p.44]
+        self._jog = apt.GetJogParams(
+            jog_mode=apt.JOG_SINGLE_STEP, step_size=apt.deg_to_counts(5.0),
+            acceleration=apt.deg_s2_to_apt_acceleration(10.0),
+            max_velocity=apt.deg_s_to_apt_velocity(5.0), stop_mode=apt.STOP_PROFILED)
+        self._power = apt.GetPowerParams(rest_factor=5, move_factor=30)
+        self._limits_sw = apt.GetLimSwitchParams(
+            cw_hard_limit=0x01, ccw_hard_limit=0x04, soft_limit_mode=0x81)
+        self._backlash = 0          # [microsteps]; applied on reverse moves
+        self._rel_distance = 0      # [microsteps] for the short MOVE_RELATIVE
+        self._abs_position = 0      # [microsteps] for the short MOVE_ABSOLUTE
+        self._enc_count = 0         # no encoder on the K10CR1: a stored value
+        self._panel = {}            # control-panel settings: GET id -> data packet
+        self._pending_target: Optional[float] = None  # second leg of a backlash move [deg]
 
     # -- lifecycle ------------------------------------------------------------------------------
     def start(self) -> "K10CR1Emulator":
@@ -553,7 +573,7 @@ class K10CR1Emulator:
         return vmax, acc
 
     def _bits(self) -> int:
-        bits = 0
+        bits = apt.STATUS_MOTOR_CONNECTED  # the motor is built into the mount [APT p.95]
         if self._enabled:
             bits |= apt.STATUS_ENABLED
         if self._homed:
@@ -561,12 +581,14 @@ class K10CR1Emulator:
         if self._motion_error:
             bits |= apt.STATUS_MOTION_ERROR
         if self._mode is not None:
+            fwd, rev = ((apt.STATUS_JOGGING_FWD, apt.STATUS_JOGGING_REV) if self._mode == "jog"
+                        else (apt.STATUS_MOVING_FWD, apt.STATUS_MOVING_REV))
             if self.moving_bits == "both":
-                bits |= apt.STATUS_MOVING_FWD | apt.STATUS_MOVING_REV
+                bits |= fwd | rev
             elif self._profile.direction >= 0:
-                bits |= apt.STATUS_MOVING_FWD
+                bits |= fwd
             else:
-                bits |= apt.STATUS_MOVING_REV
+                bits |= rev
             if self._mode == "home":
                 bits |= apt.STATUS_HOMING
         elif self._enabled:
@@ -575,7 +597,16 @@ class K10CR1Emulator:
 
     def _status(self, cls) -> apt.Message:
         x, _ = self._profile.state(self._emu_now_raw())
-        return cls(chan=apt.CHAN1, position=self._counts(x), enc_count=0, status_bits=self._bits())
+        return cls(chan=apt.CHAN1, position=self._counts(x), enc_count=self._enc_count,
+                   status_bits=self._bits())
+
+    def _dc_status(self) -> apt.GetDcStatusUpdate:
+        """The DC-servo status layout [APT p.97], sent in answer to REQ_DCSTATUSUPDATE.
+
+        Its velocity word has no documented scale for a stepper mount: sent as 0."""
+        x, _ = self._profile.state(self._emu_now_raw())
+        return apt.GetDcStatusUpdate(chan=apt.CHAN1, position=self._counts(x), velocity=0,
+                                     status_bits=self._bits())
 
     def _halt(self, t: float) -> None:
         """Stop dead where the mount is (no message)."""
@@ -584,6 +615,7 @@ class K10CR1Emulator:
         self._mode = None
         self._stalled = False
         self._stall_at = self._error_at = None
+        self._pending_target = None
 
     def _advance(self, t: float) -> None:
         """Bring the motion state up to emulated time ``t`` and send end-of-move messages."""
@@ -610,6 +642,13 @@ class K10CR1Emulator:
         self._mode = None
         x_end = self._profile.x_end
         self._profile = Profile.rest(self._profile.t_end, x_end)
+        if mode == "move" and self._pending_target is not None:
+            # backlash: the overshoot is done, now approach the target forwards
+            target, self._pending_target = self._pending_target, None
+            vmax, acc = self._limits()
+            self._start_profile("move", target, vmax, acc, t_start=self._profile.t_end)
+            self._advance(t)
+            return
         if mode == "home":
             self._zero = x_end
             self._homed = True
@@ -617,14 +656,18 @@ class K10CR1Emulator:
                 self._send(apt.MoveHomed(chan=apt.CHAN1), status_type=True, end_of_move=True)
             else:
                 self.suppressed["homed_dropped"] += 1
-        elif mode == "move":
+        elif mode in ("move", "jog", "velocity"):
             self._send(self._status(apt.MoveCompleted), status_type=True, end_of_move=True)
         elif mode == "stop":
             self._send(self._status(apt.MoveStopped), status_type=True, end_of_move=True)
 
-    def _start_profile(self, mode: str, target_x: float, vmax: float, acc: float) -> None:
-        t = self._emu_now_raw()
-        self._advance(t)
+    def _start_profile(self, mode: str, target_x: float, vmax: float, acc: float,
+                       t_start: Optional[float] = None) -> None:
+        """Plan a move to ``target_x`` [deg] from the state at ``t_start`` (default: now)."""
+        t = self._emu_now_raw() if t_start is None else t_start
+        if t_start is None:
+            self._advance(t)
+            self._pending_target = None
         x, v = self._profile.state(t)
         self._motion_error = False
         self._stall_at = self._error_at = None
@@ -657,50 +700,131 @@ class K10CR1Emulator:
             return
         t = self._emu_now_raw()
         self._advance(t)
+        reply = self._reply_to(msg)
+        if reply is not None:
+            self._send(reply)
+        elif not (self._set_param(msg) or self._command(t, msg)):
+            self.ignored[f"id_0x{msg.msg_id:04X}"] += 1
+
+    def _reply_to(self, msg: apt.Message) -> Optional[apt.Message]:
+        """The GET answering a request (with the request's channel), or None."""
+        if isinstance(msg, apt.ReqInfo):
+            return apt.HwInfo(serial_number=self.serial_number, model="K10CR1", hw_type=16,
+                              firmware=self.firmware, notes="K10CR1 emulator",
+                              hw_version=1, mod_state=0, n_channels=1)
+        if isinstance(msg, apt.UnknownMessage):
+            return self._panel_reply(msg)
+        if not hasattr(msg, "chan"):
+            return None
+        chan = msg.chan
+        x, _ = self._profile.state(self._emu_now_raw())
+        if isinstance(msg, apt.ReqChanEnableState):
+            return apt.GetChanEnableState(chan=chan, enable_state=apt.ENABLE if self._enabled
+                                          else apt.DISABLE)
+        if isinstance(msg, apt.ReqVelParams):
+            vmin, acc, vmax = self._vel
+            return apt.GetVelParams(chan=chan, min_velocity=vmin, acceleration=acc,
+                                    max_velocity=vmax)
+        if isinstance(msg, apt.ReqHomeParams):
+            d, lim, v, off = self._home
+            return apt.GetHomeParams(chan=chan, home_dir=d, limit_switch=lim, home_velocity=v,
+                                     offset_distance=off)
+        if isinstance(msg, apt.ReqStatusUpdate):
+            return replace(self._status(apt.GetStatusUpdate), chan=chan)
+        if isinstance(msg, apt.ReqDcStatusUpdate):
+            return replace(self._dc_status(), chan=chan)
+        if isinstance(msg, apt.ReqStatusBits):
+            return apt.GetStatusBits(chan=chan, status_bits=self._bits())
+        if isinstance(msg, apt.ReqPosCounter):
+            return apt.GetPosCounter(chan=chan, position=self._counts(x))
+        if isinstance(msg, apt.ReqEncCounter):
+            return apt.GetEncCounter(chan=chan, enc_count=self._enc_count)
+        if isinstance(msg, apt.ReqJogParams):
+            return replace(self._jog, chan=chan)
+        if isinstance(msg, apt.ReqPowerParams):
+            return replace(self._power, chan=chan)
+        if isinstance(msg, apt.ReqLimSwitchParams):
+            return replace(self._limits_sw, chan=chan)
+        if isinstance(msg, apt.ReqGenMoveParams):
+            return apt.GetGenMoveParams(chan=chan, backlash=self._backlash)
+        if isinstance(msg, apt.ReqMoveRelParams):
+            return apt.GetMoveRelParams(chan=chan, distance=self._rel_distance)
+        if isinstance(msg, apt.ReqMoveAbsParams):
+            return apt.GetMoveAbsParams(chan=chan, position=self._abs_position)
+        return None
+
+    def _panel_reply(self, msg: apt.UnknownMessage) -> Optional[apt.Message]:
+        """Control-panel settings (LED modes, pot, buttons) [APT p.68-74]: a SET stores its
+        data packet, a REQ returns it as the GET (zeros with channel 1 before any SET)."""
+        n = _PANEL_SETS.get(msg.msg_id - 1)
+        if n is None or msg.data is not None:
+            return None
+        get_id = msg.msg_id + 1
+        data = self._panel.get(get_id, struct.pack("<H", apt.CHAN1) + bytes(n - 2))
+        return apt.UnknownMessage(raw_id=get_id, data=data)
+
+    def _set_param(self, msg: apt.Message) -> bool:
+        """Store what a SET message carries; True when ``msg`` was one."""
+        if isinstance(msg, apt.UnknownMessage):
+            if msg.data is None or len(msg.data) != _PANEL_SETS.get(msg.msg_id):
+                return False
+            self._panel[msg.msg_id + 2] = bytes(msg.data)
+            return True
+        if isinstance(msg, apt.SetVelParams):
+            self._vel = (msg.min_velocity, max(msg.acceleration, 0), max(msg.max_velocity, 0))
+        elif isinstance(msg, apt.SetHomeParams):
+            self._home = (msg.home_dir, msg.limit_switch, max(msg.home_velocity, 0),
+                          msg.offset_distance)
+        elif isinstance(msg, apt.SetJogParams):
+            self._jog = apt.GetJogParams(**{f: getattr(msg, f) for f in msg.__dataclass_fields__})
+        elif isinstance(msg, apt.SetPowerParams):
+            self._power = apt.GetPowerParams(chan=msg.chan, rest_factor=msg.rest_factor,
+                                             move_factor=msg.move_factor)
+        elif isinstance(msg, apt.SetLimSwitchParams):
+            self._limits_sw = apt.GetLimSwitchParams(
+                **{f: getattr(msg, f) for f in msg.__dataclass_fields__})
+        elif isinstance(msg, apt.SetGenMoveParams):
+            self._backlash = msg.backlash
+        elif isinstance(msg, apt.SetMoveRelParams):
+            self._rel_distance = msg.distance
+        elif isinstance(msg, apt.SetMoveAbsParams):
+            self._abs_position = msg.position
+        elif isinstance(msg, apt.SetPosCounter):
+            # the counter is redefined where the mount stands; nothing moves [APT p.36]
+            x, _ = self._profile.state(self._emu_now_raw())
+            self._zero = x - msg.position / apt.COUNTS_PER_DEG
+        elif isinstance(msg, apt.SetEncCounter):
+            self._enc_count = msg.enc_count
+        elif isinstance(msg, (apt.SetEepromParams, apt.Identify)):
+            pass  # saved to / flashed on the device: nothing to emulate, no reply [APT p.20, 75]
+        else:
+            return False
+        return True
+
+    def _command(self, t: float, msg: apt.Message) -> bool:
+        """Carry out a command that has no reply; True when ``msg`` was one."""
         if isinstance(msg, apt.AckDcStatusUpdate):
             self._unacked = 0
-        elif isinstance(msg, apt.ReqInfo):
-            self._send(apt.HwInfo(serial_number=self.serial_number, model="K10CR1", hw_type=16,
-                                  firmware=self.firmware, notes="K10CR1 emulator",
-                                  hw_version=1, mod_state=0, n_channels=1))
         elif isinstance(msg, apt.StartUpdateMsgs):
             self._updates_on = True
             self._next_status = time.monotonic()
         elif isinstance(msg, apt.StopUpdateMsgs):
             self._updates_on = False
         elif isinstance(msg, apt.SetChanEnableState):
-            if msg.enable_state == apt.ENABLE:
-                self._enabled = True
-                self._enabled_at = t
-            elif msg.enable_state == apt.DISABLE:
-                if self._mode is not None:
-                    self._halt(t)
-                self._enabled = False
-            # no reply: the K10CR1 does not acknowledge [APT p.21]
-        elif isinstance(msg, apt.ReqChanEnableState):
-            self._send(apt.GetChanEnableState(chan=msg.chan,
-                                              enable_state=apt.ENABLE if self._enabled else apt.DISABLE))
-        elif isinstance(msg, apt.SetVelParams):
-            self._vel = (msg.min_velocity, max(msg.acceleration, 0), max(msg.max_velocity, 0))
-        elif isinstance(msg, apt.ReqVelParams):
-            vmin, acc, vmax = self._vel
-            self._send(apt.GetVelParams(chan=msg.chan, min_velocity=vmin, acceleration=acc,
-                                        max_velocity=vmax))
-        elif isinstance(msg, apt.SetHomeParams):
-            self._home = (msg.home_dir, msg.limit_switch, max(msg.home_velocity, 0),
-                          msg.offset_distance)
-        elif isinstance(msg, apt.ReqHomeParams):
-            d, lim, v, off = self._home
-            self._send(apt.GetHomeParams(chan=msg.chan, home_dir=d, limit_switch=lim,
-                                         home_velocity=v, offset_distance=off))
-        elif isinstance(msg, apt.ReqStatusUpdate):
-            self._send(self._status(apt.GetStatusUpdate))
-        elif isinstance(msg, apt.ReqStatusBits):
-            self._send(apt.GetStatusBits(chan=msg.chan, status_bits=self._bits()))
+            self._cmd_enable(t, msg.enable_state)
         elif isinstance(msg, apt.MoveHome):
             self._cmd_home(t)
         elif isinstance(msg, apt.MoveAbsolute):
-            self._cmd_move(t, msg)
+            position = self._abs_position if msg.position is None else msg.position
+            self._cmd_move(self._zero + position / apt.COUNTS_PER_DEG)
+        elif isinstance(msg, apt.MoveRelative):
+            distance = self._rel_distance if msg.distance is None else msg.distance
+            x, _ = self._profile.state(t)
+            self._cmd_move(x + distance / apt.COUNTS_PER_DEG)
+        elif isinstance(msg, apt.MoveJog):
+            self._cmd_jog(t, msg.direction)
+        elif isinstance(msg, apt.MoveVelocity):
+            self._cmd_velocity(msg.direction)
         elif isinstance(msg, apt.MoveStop):
             self._cmd_stop(t, msg.stop_mode)
         elif isinstance(msg, apt.SuspendEndOfMoveMsgs):
@@ -708,7 +832,22 @@ class K10CR1Emulator:
         elif isinstance(msg, apt.ResumeEndOfMoveMsgs):
             self._eom_suspended = False
         else:
-            self.ignored[f"id_0x{msg.msg_id:04X}"] += 1
+            return False
+        return True
+
+    def _cmd_enable(self, t: float, state: int) -> None:
+        """MOD_SET_CHANENABLESTATE; no reply, the K10CR1 does not acknowledge [APT p.21].
+
+        Only a disabled -> enabled transition starts the ``enable_settle_s`` window; an
+        enable of a channel that is already enabled changes nothing."""
+        if state == apt.ENABLE:
+            if not self._enabled:
+                self._enabled_at = t
+            self._enabled = True
+        elif state == apt.DISABLE:
+            if self._mode is not None:
+                self._halt(t)
+            self._enabled = False
 
     def _cmd_home(self, t: float) -> None:
         if not self._enabled:
@@ -731,16 +870,61 @@ class K10CR1Emulator:
         vhome = min(apt.apt_velocity_to_deg_s(vel), MAX_VELOCITY_DEG_S)
         self._start_profile("home", target, vhome, acc)
 
-    def _cmd_move(self, t: float, msg: apt.MoveAbsolute) -> None:
+    def _cmd_move(self, target: float) -> None:
+        """Absolute or relative move to ``target`` [deg, physical] at the velocity parameters.
+
+        With a backlash distance set, a move in the reverse direction overshoots the target
+        by it and approaches it forwards, with one MOVE_COMPLETED at the end (*inferred* from
+        the APT description of backlash correction [APT p.46]; the default backlash is 0)."""
         if not self._enabled:
             self.ignored["move_disabled"] += 1
             return
-        if msg.position is None:
-            self.ignored["move_short_form"] += 1
-            return
-        target = self._zero + msg.position / apt.COUNTS_PER_DEG
+        x, _ = self._profile.state(self._emu_now_raw())
         vmax, acc = self._limits()
-        self._start_profile("move", target, vmax, acc)
+        backlash = self._backlash / apt.COUNTS_PER_DEG
+        if backlash > 0 and target < x:
+            self._start_profile("move", target - backlash, vmax, acc)
+            self._pending_target = target
+        else:
+            self._start_profile("move", target, vmax, acc)
+
+    def _cmd_jog(self, t: float, direction: int) -> None:
+        """MOVE_JOG [APT p.59]: one step of the jog step size (single-step mode) or a move
+        until MOVE_STOP (continuous mode), at the jog velocity and acceleration."""
+        if not self._enabled:
+            self.ignored["jog_disabled"] += 1
+            return
+        sign = self._direction_sign(direction)
+        if sign == 0:
+            self.ignored["jog_bad_direction"] += 1
+            return
+        jog = self._jog
+        vmax = min(apt.apt_velocity_to_deg_s(jog.max_velocity), MAX_VELOCITY_DEG_S)
+        acc = min(apt.apt_acceleration_to_deg_s2(jog.acceleration), MAX_ACCELERATION_DEG_S2)
+        x, _ = self._profile.state(t)
+        if jog.jog_mode == apt.JOG_CONTINUOUS:
+            target = x + sign * _ENDLESS_DEG
+        else:
+            target = x + sign * abs(jog.step_size) / apt.COUNTS_PER_DEG
+        self._start_profile("jog", target, vmax, acc)
+
+    def _cmd_velocity(self, direction: int) -> None:
+        """MOVE_VELOCITY [APT p.60]: move at the velocity parameters until MOVE_STOP."""
+        if not self._enabled:
+            self.ignored["velocity_disabled"] += 1
+            return
+        sign = self._direction_sign(direction)
+        if sign == 0:
+            self.ignored["velocity_bad_direction"] += 1
+            return
+        x, _ = self._profile.state(self._emu_now_raw())
+        vmax, acc = self._limits()
+        self._start_profile("velocity", x + sign * _ENDLESS_DEG, vmax, acc)
+
+    @staticmethod
+    def _direction_sign(direction: int) -> int:
+        """+1 for 0x01 (forward), -1 for 0x02 (reverse), 0 otherwise [APT p.59-60]."""
+        return {apt.JOG_FORWARD: 1, apt.JOG_REVERSE: -1}.get(direction, 0)
 
     def _cmd_stop(self, t: float, mode: int) -> None:
         x, v = self._profile.state(t)
@@ -749,6 +933,7 @@ class K10CR1Emulator:
             return
         if self._mode == "home":
             self._homed = False
+        self._pending_target = None
         _vmax, acc = self._limits()
         if mode == apt.STOP_IMMEDIATE or self._stalled or acc <= 0 or abs(v) < 1e-12:
             self._halt(t)
