@@ -56,7 +56,7 @@ import threading
 import time
 import tty
 from collections import Counter, deque
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, fields, replace
 from typing import Deque, List, Optional, Tuple
 
 from . import apt
@@ -177,6 +177,11 @@ def move_duration_s(distance_deg: float, velocity_deg_s: float, acceleration_deg
     if d <= v * v / a:
         return 2.0 * math.sqrt(d / a)
     return d / v + v / a
+
+
+def _fields(msg: apt.Message) -> dict:
+    """The data fields of a message, to rebuild it as the matching GET."""
+    return {f.name: getattr(msg, f.name) for f in fields(msg)}
 
 
 def _wrap_i32(n: int) -> int:
@@ -776,13 +781,12 @@ class K10CR1Emulator:
             self._home = (msg.home_dir, msg.limit_switch, max(msg.home_velocity, 0),
                           msg.offset_distance)
         elif isinstance(msg, apt.SetJogParams):
-            self._jog = apt.GetJogParams(**{f: getattr(msg, f) for f in msg.__dataclass_fields__})
+            self._jog = apt.GetJogParams(**_fields(msg))
         elif isinstance(msg, apt.SetPowerParams):
             self._power = apt.GetPowerParams(chan=msg.chan, rest_factor=msg.rest_factor,
                                              move_factor=msg.move_factor)
         elif isinstance(msg, apt.SetLimSwitchParams):
-            self._limits_sw = apt.GetLimSwitchParams(
-                **{f: getattr(msg, f) for f in msg.__dataclass_fields__})
+            self._limits_sw = apt.GetLimSwitchParams(**_fields(msg))
         elif isinstance(msg, apt.SetGenMoveParams):
             self._backlash = msg.backlash
         elif isinstance(msg, apt.SetMoveRelParams):
