@@ -5,24 +5,28 @@ sizes the fuzzer also chooses, in strict and lenient mode and in both directions
 decoded message is re-encoded and decoded again.  Any exception other than ProtocolError is
 a finding (libFuzzer stops and writes the input to ``crash-*``).
 
-Run a million inputs (from the repository root)::
+Only the project's modules are instrumented.  The seed corpus is ``fuzz/corpus/apt/``
+(written by ``fuzz/make_corpus.py``); without a corpus directory on the command line the
+script fuzzes a temporary copy of it, so the committed seeds are not rewritten.
 
-    .venv/bin/pip install atheris
-    .venv/bin/python fuzz/fuzz_apt.py -atheris_runs=1000000
+A million inputs (from the repository root; ``tools/fuzz.sh`` runs both targets so)::
 
-Add a corpus directory as the first argument to keep what the fuzzer learns, e.g.
-``fuzz/fuzz_apt.py fuzz/corpus -atheris_runs=1000000``.
+    .venv/bin/python fuzz/fuzz_apt.py -runs=1000000
 """
 import os
+import shutil
 import sys
+import tempfile
 
 import atheris
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
-with atheris.instrument_imports():
+with atheris.instrument_imports(include=["politof_node"]):
     from politof_node.devices import apt
     from politof_node.devices.errors import ProtocolError
+
+SEEDS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "corpus", "apt")
 
 
 def _drain(u):
@@ -101,8 +105,20 @@ def TestOneInput(data: bytes) -> None:
         pass
 
 
+def _seed_copy() -> str:
+    """A temporary copy of the committed seed corpus, for the fuzzer to add to."""
+    d = tempfile.mkdtemp(prefix="fuzz_apt_")
+    for name in sorted(os.listdir(SEEDS)):
+        shutil.copy(os.path.join(SEEDS, name), d)
+    return d
+
+
 def main():
-    atheris.Setup(sys.argv, TestOneInput)
+    args = list(sys.argv)
+    if not any(os.path.isdir(a) or os.path.isfile(a) for a in args[1:]
+               if not a.startswith("-")):
+        args.append(_seed_copy())
+    atheris.Setup(args, TestOneInput)
     atheris.Fuzz()
 
 

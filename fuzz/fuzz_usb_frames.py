@@ -7,11 +7,15 @@ payload does not decode, or more buffered bytes than were fed.
 
 The first input byte steers the harness: bit 0 set repairs the header and payload CRC-32 of
 every frame-looking segment before parsing, so that mutations of sizes, counts and modes
-reach the checks behind the checksums instead of dying at them. Without a corpus directory
-on the command line the script seeds a temporary one with valid frame streams.
+reach the checks behind the checksums instead of dying at them.
 
-A million inputs (about five minutes on one core: ~10,000 inputs/s at first, ~3,100/s once
-the corpus has grown to 4 KiB inputs; 1.2 million took 382 s here, no findings):
+Only the parser modules are instrumented: ``politof_node.kernels`` (numba) is imported first,
+since numba cannot compile functions whose bytecode atheris has instrumented (it fails to
+type ``atheris._trace_branch``).  The seed corpus is ``fuzz/corpus/usb_frames/`` (written by
+``fuzz/make_corpus.py``); without a corpus directory on the command line the script fuzzes
+a temporary copy of it, so the committed seeds are not rewritten.
+
+A million inputs (``tools/fuzz.sh`` runs both targets so):
 
     .venv/bin/python fuzz/fuzz_usb_frames.py -runs=1000000 -max_len=4096
 
@@ -19,19 +23,23 @@ Any libFuzzer flag works (``-jobs``, ``-max_total_time``, a corpus directory, a 
 replay).
 """
 import os
+import shutil
 import struct
 import sys
 import tempfile
 import zlib
 
 import atheris
-import numpy as np   # imported first so that only the project's modules are instrumented
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
-with atheris.instrument_imports(include=["politof_node"]):
+import politof_node.kernels  # noqa: E402,F401  (numba: never instrumented, see above)
+
+with atheris.instrument_imports(include=["politof_node"], exclude=["politof_node.kernels"]):
     from politof_node.devices import usb_protocol as proto
     from politof_node.devices.errors import ProtocolError
+
+SEEDS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "corpus", "usb_frames")
 
 _HDR_BODY = proto.HEADER_SIZE - 4
 
@@ -85,24 +93,11 @@ def TestOneInput(data: bytes) -> None:
             raise RuntimeError("parser holds more bytes than it was fed")
 
 
-def _seed_corpus() -> str:
+def _seed_copy() -> str:
+    """A temporary copy of the committed seed corpus, for the fuzzer to add to."""
     d = tempfile.mkdtemp(prefix="fuzz_usb_frames_")
-    rng = np.random.default_rng(0)
-    for k in range(24):
-        frames = []
-        for s in range(int(rng.integers(1, 4))):
-            w, h = int(rng.integers(1, 9)) * 2, int(rng.integers(1, 5))
-            mode = int(rng.integers(0, 5))
-            hdr = proto.FrameHeader(sequence=k * 10 + s, phase_index=s % 4, phase_count=4,
-                                    output_mode=mode, width=w, height=h,
-                                    timestamp_us=int(rng.integers(0, 2 ** 40)), payload_size=0,
-                                    payload_crc32=0, flags=int(rng.integers(0, 64)),
-                                    temp_code=65, shift_code=int(rng.integers(0, 8)) | 0x80,
-                                    fmod_mhz=80, tint_ticks=36088)
-            payload = proto.pack_raw12(rng.integers(0, 4096, size=w * h))
-            frames.append(proto.build_frame(hdr, payload))
-        with open(os.path.join(d, f"seed{k:02d}"), "wb") as fh:
-            fh.write(bytes([k % 2]) + b"".join(frames) + rng.bytes(8))
+    for name in sorted(os.listdir(SEEDS)):
+        shutil.copy(os.path.join(SEEDS, name), d)
     return d
 
 
@@ -110,7 +105,7 @@ def main() -> None:
     args = list(sys.argv)
     if not any(os.path.isdir(a) or os.path.isfile(a) for a in args[1:]
                if not a.startswith("-")):
-        args.append(_seed_corpus())
+        args.append(_seed_copy())
     atheris.Setup(args, TestOneInput)
     atheris.Fuzz()
 
