@@ -17,8 +17,19 @@ Model (units: degrees, seconds of *emulated* time, APT units on the wire):
   then sets the counter to 0 there; the counter never wraps at 360 deg and is reported as
   an i32 (it would overflow after about 43 turns, like the device's);
 - periodic MOT_GET_STATUSUPDATE (20 bytes) after HW_START_UPDATEMSGS, about 10 Hz of real
-  time; replies to HW_REQ_INFO (model "K10CR1"), REQ_STATUSUPDATE, REQ_STATUSBITS,
-  REQ_VELPARAMS, REQ_HOMEPARAMS, REQ_CHANENABLESTATE; no reply to SET_CHANENABLESTATE.
+  time; a reply to every request of the stepper controllers' message list [APT p.266-267]
+  plus the status requests (docs/STAGE.md has the table): HW_REQ_INFO (model "K10CR1"),
+  REQ_CHANENABLESTATE, REQ_POSCOUNTER, REQ_ENCCOUNTER, REQ_VELPARAMS, REQ_JOGPARAMS,
+  REQ_POWERPARAMS, REQ_GENMOVEPARAMS, REQ_MOVERELPARAMS, REQ_MOVEABSPARAMS, REQ_HOMEPARAMS,
+  REQ_LIMSWITCHPARAMS, REQ_STATUSUPDATE, REQ_DCSTATUSUPDATE, REQ_STATUSBITS and the
+  control-panel REQ_AVMODES / POTPARAMS / BUTTONPARAMS; each SET stores what the matching
+  REQ returns and the moves use (short MOVE_ABSOLUTE / MOVE_RELATIVE, MOVE_JOG in single-step
+  or continuous mode, MOVE_VELOCITY, backlash on reverse moves); no reply to
+  SET_CHANENABLESTATE, IDENTIFY or SET_EEPROMPARAMS;
+- status bits [APT p.95, p.97-98]: 0x100 (motor connected) always, 0x80000000 while the
+  channel is enabled, 0x2000 (settled) when idle and enabled, 0x10 / 0x20 while moving
+  (0x40 / 0x80 while jogging) in the direction of the motion, 0x200 while homing, 0x400 once
+  homed, 0x4000 after a motion error;
 
 Quirks of the real device, each switchable (HARDWARE.md "Known traps"):
 
@@ -29,8 +40,12 @@ Quirks of the real device, each switchable (HARDWARE.md "Known traps"):
   is always set);
 - home parameters read back as lost (home velocity 0) after power-on when
   ``lose_home_params`` is set, so homing without writing them first never ends;
-- a MOVE_HOME within ``enable_settle_s`` of enabling the channel is ignored (*inferred*
-  model of "after enabling the channel wait ~1 s before homing");
+- a MOVE_HOME within ``enable_settle_s`` of enabling the channel is ignored.  Where this
+  comes from: HARDWARE.md's trap "after enabling the channel wait ~1 s before homing",
+  collected from public drivers' issue trackers; no document or measurement here says what
+  the device does with an early MOVE_HOME, so ignoring it is an *inferred* model, not an
+  observed behaviour.  It applies only after an actual disabled -> enabled transition: an
+  enable sent to a channel that is already enabled (the power-on state) changes nothing;
 - absolute moves before homing are relative to the power-on position.
 
 Faults on demand: :meth:`unplug` (the pty closes, reads fail), :meth:`freeze` (stops
@@ -200,13 +215,15 @@ class K10CR1Emulator:
         power_on_angle_deg: physical mount angle at power-on (None: drawn from ``seed``).
         home_switch_deg: physical angle of the home switch.
         homed: start already homed (the counter then reads the physical angle - switch).
-        enabled: channel enabled at power-on (the real default).
+        enabled: channel enabled at power-on (the real default; False makes the host's first
+            enable a transition).
         homed_message_probability: chance that MOVE_HOMED is sent after a homing.
         keepalive_limit: status-type messages sent without a keepalive before they stop.
         keepalive_blocks_replies: the limit also silences replies to requests.
         status_period_s: real-time period of the periodic status updates.
         lose_home_params: home velocity reads 0 after power-on until written.
-        enable_settle_s: emulated time after enabling during which MOVE_HOME is ignored.
+        enable_settle_s: emulated time after a disabled -> enabled transition during which
+            MOVE_HOME is ignored.
         garbage_probability: chance of random bytes before each outgoing frame.
         replug_keeps_homing: :meth:`replug` keeps the homing (cable only) instead of
             modelling a power cycle.
