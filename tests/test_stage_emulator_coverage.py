@@ -215,7 +215,7 @@ def test_mot_req_powerparams(link):
 def test_mot_req_genmoveparams_and_backlash_on_reverse_moves(link):
     _, theirs = link.ask(yaq.mot_req_genmoveparams(D, S, 1), apt.MOT_GET_GENMOVEPARAMS)
     assert theirs.backlash_distance == 0
-    backlash = apt.deg_to_counts(2.0)
+    backlash = apt.deg_to_counts(20.0)   # large, so that polling sees the overshoot
     link.send(yaq.mot_set_genmoveparams(D, S, 1, backlash))
     ours, theirs = link.ask(yaq.mot_req_genmoveparams(D, S, 1), apt.MOT_GET_GENMOVEPARAMS)
     assert ours.backlash == theirs.backlash_distance == backlash
@@ -230,7 +230,7 @@ def test_mot_req_genmoveparams_and_backlash_on_reverse_moves(link):
         time.sleep(0.002)
     ours, _ = link.wait_for(apt.MOT_MOVE_COMPLETED)
     assert ours.position == apt.deg_to_counts(-10.0)
-    assert lowest < -10.5                      # went beyond the target, below it
+    assert lowest < -15.0                      # went beyond the target, below it
     assert not any(isinstance(m, apt.MoveCompleted) for m in link.quiet(0.2))
     assert link.emu.tx_counts[apt.MOT_MOVE_COMPLETED] == 1
     # forward moves are not corrected

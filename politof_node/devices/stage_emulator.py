@@ -64,8 +64,8 @@ import math
 import os
 import random
 import select
-import struct
 import shutil
+import struct
 import tempfile
 import threading
 import time
