@@ -61,6 +61,11 @@ _SEEDS = [
     apt.GetVelParams(1, 0, 1, 2).to_bytes(), apt.GetHomeParams(1, 2, 1, 3, 4).to_bytes(),
     apt.GetDcStatusUpdate(1, 2, 3, 4).to_bytes(), apt.GetChanEnableState(1, 1).to_bytes(),
     apt.encode_long(0x0999, b"xyz", dest=apt.HOST, src=apt.USB_UNIT),
+    apt.ReqPosCounter().to_bytes(), apt.GetPosCounter(1, -3).to_bytes(),
+    apt.ReqJogParams().to_bytes(), apt.GetJogParams(1, 2, 5, 0, 1, 2, 2).to_bytes(),
+    apt.SetJogParams(1, 1, 5, 0, 1, 2, 1).to_bytes(), apt.GetLimSwitchParams(1, 1, 4).to_bytes(),
+    apt.MoveRelative(1, -7).to_bytes(), apt.MoveJog(1, 2).to_bytes(),
+    apt.SetEepromParams(1, 0x0416).to_bytes(),
 ]
 
 

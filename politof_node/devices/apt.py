@@ -11,7 +11,8 @@ multi-byte fields are little-endian [APT p.14-15].
 
 This module offers
 
-- message-id constants (``HW_REQ_INFO`` ... ``MOT_ACK_DCSTATUSUPDATE``);
+- message-id constants (``HW_REQ_INFO`` ... ``MOT_SET_EEPROMPARAMS``): the stepper messages
+  the K10CR1 answers [APT p.266-267], the status requests and the control-panel ids;
 - one frozen dataclass per message, each with ``to_bytes()``, and pure encoder functions
   from fields to bytes (``move_absolute(12288000)`` -> 12 bytes);
 - ``DECODERS``, a table from message id to parser, and :func:`decode_frame`;
