@@ -36,7 +36,9 @@ def test_fuzzer_bounded_run_finds_nothing(tmp_path, target, min_cov, extra):
                           cwd=tmp_path)
     log = proc.stderr
     assert proc.returncode == 0, log[-3000:]
-    assert list(artifacts.iterdir()) == [], log[-3000:]
+    # findings; a "slow-unit-*" file only says the machine was busy and is not one
+    findings = [p.name for p in artifacts.iterdir() if not p.name.startswith("slow-unit-")]
+    assert findings == [], log[-3000:]
     inited = re.search(r"INITED cov: (\d+)", log)
     done = re.search(r"stat::number_of_executed_units: (\d+)", log)
     assert inited and done, log[-3000:]

@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # Fuzz both protocol parsers to RUNS executions each (default 1,000,000), starting from the
 # committed seed corpora (fuzz/corpus/); new inputs go to a temporary directory, findings
-# (crash-*, timeout-*, oom-*) to ARTIFACTS (default fuzz/artifacts/).  Exit non-zero on a
-# finding.  Extra arguments go to both fuzzers (libFuzzer flags, e.g. -jobs=2).
+# (crash-*, timeout-*, oom-*) to ARTIFACTS (default fuzz/artifacts/), with slow-unit-* files
+# for inputs that took over 10 s (a busy machine, usually: replay them to see).  Exit
+# non-zero on a finding.  Extra arguments go to both fuzzers (libFuzzer flags, e.g. -jobs=2).
 set -euo pipefail
 here="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 runs="${RUNS:-1000000}"
