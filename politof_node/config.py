@@ -6,8 +6,12 @@ directly. ``config/calibration.yaml`` and ``config/processing.yaml`` are the def
 """
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
+import os
+import shutil
+import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Optional
@@ -62,7 +66,8 @@ class Calibration:
     wiggle_path_m: list = field(default_factory=list)
     wiggle_error_m: list = field(default_factory=list)
     #: amplitude/offset ratio of target light in the foggy chamber, used by the robust
-    #: estimator's eq. (16) instead of k0 (None: k0); calibrated (politof_node.robust.calibrate)
+    #: estimator's eq. (16) instead of k0 (None: k0); calibrated
+    #: (politof_node.calibration.robust_fit)
     k0_in_fog: Optional[float] = None
     #: the robust estimator's forward-scatter delay table: path bias [m]
     #: ``sum_k c_k tau^k`` (coefficients c_1..c_n) of the target path's optical depth tau,
@@ -75,6 +80,14 @@ class Calibration:
             self.fog_start = FogStart(**self.fog_start)
         if isinstance(self.fog_end, dict):
             self.fog_end = FogStart(**self.fog_end)
+        if not isinstance(self.fog_start, FogStart) or \
+                not isinstance(self.fog_end, (FogStart, type(None))):
+            raise ConfigError("fog_start/fog_end: expected a mapping {kind, value_m} (fog_end "
+                              "may be null)")
+        for name in ("k0", "alpha", "phase_offset_rad", "saturation_dn", "polarizer_zero_deg"):
+            setattr(self, name, _number(name, getattr(self, name)))
+        if not self.saturation_dn > 0:
+            raise ConfigError(f"saturation_dn: must be > 0 DN, got {self.saturation_dn}")
         if self.fog_end is not None and self.fog_end.kind == self.fog_start.kind \
                 and self.fog_end.value_m <= self.fog_start.value_m:
             raise ConfigError("fog_end: must lie beyond fog_start")
@@ -88,7 +101,7 @@ class Calibration:
             raise ConfigError(f"phase_sign: must be 1 or -1, got {self.phase_sign}")
         if len(self.light_offset_m) != 3:
             raise ConfigError(f"light_offset_m: expected 3 values [m], got {self.light_offset_m}")
-        self.light_offset_m = [float(v) for v in self.light_offset_m]
+        self.light_offset_m = [_number("light_offset_m", v) for v in self.light_offset_m]
         if len(self.wiggle_path_m) != len(self.wiggle_error_m):
             raise ConfigError("wiggle_path_m and wiggle_error_m must have the same length")
         if self.k0_in_fog is not None:
@@ -149,7 +162,7 @@ class Settings:
     read_noise_dn: float = 0.88
     #: depth standard deviation [m] at which confidence is 0.5
     confidence_tolerance_m: float = 0.01
-    #: options of the baselines (politof_node.baselines.common.BaselineOptions), by name
+    #: options of the baselines (politof_node.methods.baselines.common.BaselineOptions), by name
     baselines: dict = field(default_factory=dict)
 
     def __post_init__(self):
@@ -161,8 +174,23 @@ class Settings:
             raise ConfigError(f"sigma_solver: must be 'table' or 'adam', got {self.sigma_solver!r}")
         if not (isinstance(self.backscatter_smoothing_px, int) and self.backscatter_smoothing_px >= 0):
             raise ConfigError("backscatter_smoothing_px: must be an integer >= 0")
+        for name in ("min_amplitude_dn", "min_pdi_amplitude_dn", "min_depth_m", "max_depth_m",
+                     "gain_dn_per_e", "read_noise_dn", "confidence_tolerance_m"):
+            setattr(self, name, _number(name, getattr(self, name)))
         if not 0 <= self.min_depth_m < self.max_depth_m:
             raise ConfigError("min_depth_m/max_depth_m: need 0 <= min < max")
+        for name in ("min_amplitude_dn", "min_pdi_amplitude_dn", "read_noise_dn"):
+            if getattr(self, name) < 0:
+                raise ConfigError(f"{name}: must be >= 0, got {getattr(self, name)}")
+        for name in ("gain_dn_per_e", "confidence_tolerance_m"):
+            if not getattr(self, name) > 0:
+                raise ConfigError(f"{name}: must be > 0, got {getattr(self, name)}")
+        if self.dehaze_P is not None and not 0 < _number("dehaze_P", self.dehaze_P) <= 1:
+            raise ConfigError(f"dehaze_P: must be in (0, 1] or null, got {self.dehaze_P}")
+        if self.dehaze_A_inf is not None and not _number("dehaze_A_inf", self.dehaze_A_inf) > 0:
+            raise ConfigError(f"dehaze_A_inf: must be > 0 DN or null, got {self.dehaze_A_inf}")
+        if not isinstance(self.baselines, dict):
+            raise ConfigError(f"baselines: expected a mapping of options, got {self.baselines!r}")
 
 
 def paper_settings(**overrides) -> Settings:
@@ -199,17 +227,36 @@ def to_dict(obj) -> dict:
     return dataclasses.asdict(obj)
 
 
+#: largest configuration YAML read [bytes]; the package's own are a few kB (a wiggle table
+#: of a thousand entries is ~40 kB)
+MAX_YAML_BYTES = 1 << 20
+
+
 def _read_yaml(path) -> dict:
+    """The top-level mapping of a YAML file; ConfigError for a missing, unreadable, too large
+    (> :data:`MAX_YAML_BYTES`), undecodable or invalid file, or one that is not a mapping (the
+    message does not repeat the path: the callers put it in front)."""
     path = Path(path)
     try:
-        with open(path) as fh:
-            data = yaml.safe_load(fh) or {}
+        with open(path, "rb") as fh:
+            raw = fh.read(MAX_YAML_BYTES + 1)
     except FileNotFoundError:
-        raise ConfigError(f"{path}: no such file") from None
+        raise ConfigError("no such file") from None
+    except IsADirectoryError:
+        raise ConfigError("is a directory, not a YAML file") from None
+    except OSError as e:
+        raise ConfigError(f"cannot be read ({e.strerror})") from None
+    if len(raw) > MAX_YAML_BYTES:
+        raise ConfigError(f"larger than {MAX_YAML_BYTES} bytes: not a configuration file")
+    try:
+        data = yaml.safe_load(raw.decode("utf-8")) or {}
+    except UnicodeDecodeError:
+        raise ConfigError("not a text (UTF-8) file") from None
     except yaml.YAMLError as e:
-        raise ConfigError(f"{path}: not valid YAML ({e})") from None
+        text = " ".join(str(e).split())
+        raise ConfigError(f"not valid YAML ({text})") from None
     if not isinstance(data, dict):
-        raise ConfigError(f"{path}: expected a mapping at the top level")
+        raise ConfigError("expected a mapping at the top level")
     return data
 
 
@@ -230,11 +277,48 @@ def load_settings(path=None) -> Settings:
 
 
 def save_calibration(path, calib: Calibration, header: str = "") -> Path:
+    """Write ``calib`` as YAML to ``path`` (atomically, the previous file kept:
+    :func:`replace_file`)."""
+    text = yaml.safe_dump(to_dict(calib), sort_keys=False, default_flow_style=None)
+    if header:
+        text = "".join(f"# {line}\n" for line in header.splitlines()) + text
+    return replace_file(path, text)
+
+
+#: suffix of the copy of a calibration file kept when it is replaced
+BACKUP_SUFFIX = ".bak"
+
+
+def replace_file(path, text: str) -> Path:
+    """Replace ``path`` with ``text`` atomically: written to a temporary file in the same
+    directory, flushed to disk, then renamed over ``path``, so a reader sees the old file or
+    the new one, never a part. An existing file is kept as ``path`` + :data:`BACKUP_SUFFIX`
+    (the one before the last write; an older backup is replaced). Returns the path."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    text = yaml.safe_dump(to_dict(calib), sort_keys=False, default_flow_style=None)
-    with open(path, "w") as fh:
-        if header:
-            fh.write("".join(f"# {line}\n" for line in header.splitlines()))
-        fh.write(text)
+    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=str(path.parent))
+    try:
+        with os.fdopen(fd, "w") as fh:
+            fh.write(text)
+            fh.flush()
+            os.fsync(fh.fileno())
+        if path.is_file():
+            backup = path.with_name(path.name + BACKUP_SUFFIX)
+            shutil.copy2(path, backup)
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
+    _fsync_dir(path.parent)
     return path
+
+
+def _fsync_dir(directory: Path) -> None:
+    """Flush a directory's entries (the rename) to disk where the platform allows it."""
+    with contextlib.suppress(OSError):
+        fd = os.open(directory, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
