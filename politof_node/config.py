@@ -19,8 +19,25 @@ from typing import Optional
 import yaml
 
 PACKAGE_DIR = Path(__file__).resolve().parent.parent
-DEFAULT_CALIBRATION = PACKAGE_DIR / "config" / "calibration.yaml"
-DEFAULT_PROCESSING = PACKAGE_DIR / "config" / "processing.yaml"
+
+
+def _config_dir() -> Path:
+    """``config/`` of the source checkout, or of the install space the package runs from
+    (catkin installs it to PREFIX/lib/python3/dist-packages, config/ to
+    PREFIX/share/politof_node/config)."""
+    src = PACKAGE_DIR / "config"
+    if src.is_dir():
+        return src
+    for d in PACKAGE_DIR.parents:
+        installed = d / "share" / "politof_node" / "config"
+        if installed.is_dir():
+            return installed
+    return src
+
+
+CONFIG_DIR = _config_dir()
+DEFAULT_CALIBRATION = CONFIG_DIR / "calibration.yaml"
+DEFAULT_PROCESSING = CONFIG_DIR / "processing.yaml"
 
 
 class ConfigError(ValueError):
@@ -260,20 +277,21 @@ def _read_yaml(path) -> dict:
     return data
 
 
-def load_calibration(path=None) -> Calibration:
-    path = DEFAULT_CALIBRATION if path is None else path
+def _load(cls, path):
     try:
-        return from_dict(Calibration, _read_yaml(path))
+        return from_dict(cls, _read_yaml(path))
     except ConfigError as e:
         raise ConfigError(f"{path}: {e}") from None
+
+
+def load_calibration(path=None) -> Calibration:
+    """The calibration in YAML file ``path`` (default config/calibration.yaml)."""
+    return _load(Calibration, DEFAULT_CALIBRATION if path is None else path)
 
 
 def load_settings(path=None) -> Settings:
-    path = DEFAULT_PROCESSING if path is None else path
-    try:
-        return from_dict(Settings, _read_yaml(path))
-    except ConfigError as e:
-        raise ConfigError(f"{path}: {e}") from None
+    """The estimator settings in YAML file ``path`` (default config/processing.yaml)."""
+    return _load(Settings, DEFAULT_PROCESSING if path is None else path)
 
 
 def save_calibration(path, calib: Calibration, header: str = "") -> Path:
