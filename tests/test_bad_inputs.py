@@ -588,7 +588,8 @@ def test_stage_move_1e308_is_refused_by_the_command(tmp_path):
 
 def test_stage_driver_refuses_moves_beyond_its_bound():
     from politof_node.devices.errors import LimitError
-    from politof_node.devices.stage import MAX_MOVE_DEG, open_stage
+    from politof_node.devices.registry import open_stage
+    from politof_node.devices.stage import MAX_MOVE_DEG
     with open_stage("sim://stage?world=badinput&time_scale=50") as st:
         st.home()
         emu = st.emulator

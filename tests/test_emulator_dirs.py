@@ -8,11 +8,11 @@ import tempfile
 
 import pytest
 
-from politof_node.devices import stage_emulator
-from politof_node.devices.stage_emulator import DIR_PREFIX, OWNER_FILE, K10CR1Emulator
+from politof_node.devices.emulators import stage_emulator
+from politof_node.devices.emulators.stage_emulator import DIR_PREFIX, OWNER_FILE, K10CR1Emulator
 
 _HOLD = ("import sys, time\n"
-         "from politof_node.devices.stage_emulator import K10CR1Emulator\n"
+         "from politof_node.devices.emulators.stage_emulator import K10CR1Emulator\n"
          "e = K10CR1Emulator().start()\n"
          "print(e.port, flush=True)\n"
          "time.sleep(120)\n")

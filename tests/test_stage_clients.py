@@ -19,7 +19,7 @@ import serial
 from pylablib.devices import Thorlabs
 
 from politof_node.devices import apt
-from politof_node.devices.stage_emulator import K10CR1Emulator
+from politof_node.devices.emulators.stage_emulator import K10CR1Emulator
 
 TS = 50.0  # emulated seconds per real second
 SESSION_TIMEOUT_S = 30.0

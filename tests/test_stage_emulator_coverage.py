@@ -15,7 +15,7 @@ import serial
 import thorlabs_apt_protocol as yaq
 
 from politof_node.devices import apt
-from politof_node.devices.stage_emulator import K10CR1Emulator
+from politof_node.devices.emulators.stage_emulator import K10CR1Emulator
 
 TS = 50.0      # emulated seconds per real second
 D, S = apt.USB_UNIT, apt.HOST   # dest, source of a request

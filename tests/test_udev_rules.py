@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 from politof_node.devices import stage, usb_protocol
-from politof_node.devices.stage_emulator import DEFAULT_SERIAL
+from politof_node.devices.emulators.stage_emulator import DEFAULT_SERIAL
 
 ROOT = Path(__file__).resolve().parents[1]
 RULES = ROOT / "udev" / "99-politof.rules"

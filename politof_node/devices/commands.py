@@ -1,5 +1,7 @@
 """``politof devices``, ``politof stage ...`` and ``politof capture``: the device layer from
 the command line, against real or emulated hardware (the URL decides; sim:// is the default).
+The driver stack (pyserial, pyusb, the emulators: :mod:`.registry`) is imported by the
+commands that open a device, not when ``politof`` starts.
 
     politof devices
     politof stage status|home|move 45 [--stage URL]
@@ -14,6 +16,12 @@ import sys
 from typing import List
 
 import numpy as np
+
+from ..camera_info import load_camera_info
+from ..capture import Capture, save_capture
+from ..config import load_calibration
+from .mlx75027 import SensorConfig
+from .sequencer import CaptureSequencer, SequencerConfig, to_capture_file
 
 DEFAULT_STAGE_URL = "sim://stage?world=cli&time_scale=20"
 DEFAULT_SENSOR_URL = "sim://sensor?world=cli&scene=0&fog=thick"
@@ -34,8 +42,10 @@ def _check_angles(angles) -> List[float]:
 
 def cmd_devices(a) -> int:
     """List attached stages (FTDI serial ports) and sensor bridges (USB), and the emulators."""
+    import usb.core
     from serial.tools import list_ports
     from . import usb_protocol as proto
+    from .mlx_driver import serial_of
     from .stage import USB_PRODUCT_ID, USB_VENDOR_ID
     print("rotation stages (serial ports with an FTDI/Thorlabs USB id):")
     n = 0
@@ -49,17 +59,13 @@ def cmd_devices(a) -> int:
         print("  none attached")
     print("ToF sensor bridges (USB):")
     try:
-        import usb.core
         devs = list(usb.core.find(find_all=True, idVendor=proto.VENDOR_ID,
                                   idProduct=proto.PRODUCT_ID))
-    except Exception as e:        # no libusb backend on this machine
+    except (usb.core.NoBackendError, usb.core.USBError) as e:   # no libusb on this machine
         devs = []
         print(f"  (USB not available: {e})")
     for d in devs:
-        try:
-            serial = d.serial_number
-        except Exception:          # permissions: the id is still useful
-            serial = "?"
+        serial = serial_of(d) or "?"         # unreadable (permissions): the id still helps
         print(f"  usb://{proto.VENDOR_ID:04x}:{proto.PRODUCT_ID:04x}/{serial}   bus {d.bus} "
               f"address {d.address}")
     if not devs:
@@ -71,7 +77,7 @@ def cmd_devices(a) -> int:
 
 
 def cmd_stage(a) -> int:
-    from .stage import open_stage
+    from .registry import open_stage
     if a.action == "move" and a.angle is None:
         raise ValueError("stage move: give the angle in degrees")
     angle = _check_angles([a.angle])[0] if a.action == "move" else None
@@ -92,13 +98,7 @@ def cmd_stage(a) -> int:
 
 
 def cmd_capture(a) -> int:
-    from ..camera_info import load_camera_info
-    from ..capture import save_capture
-    from ..config import load_calibration
-    from .mlx75027 import SensorConfig
-    from .sensor import open_sensor
-    from .sequencer import CaptureSequencer, SequencerConfig, to_capture_file
-    from .stage import open_stage
+    from .registry import open_sensor, open_stage
     cal = load_calibration(a.config)
     freqs = a.fmod
     _check_angles(a.angles)
@@ -131,7 +131,6 @@ def cmd_capture(a) -> int:
     if len(per_f) == 1:
         cap = per_f[0]
     else:
-        from ..capture import Capture
         c0 = per_f[0]
         cap = Capture(taps=np.stack([c.taps for c in per_f]),
                       ambient=np.stack([c.ambient for c in per_f]),

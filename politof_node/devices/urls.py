@@ -1,4 +1,4 @@
-"""Device URLs: one parser shared by every device layer.
+"""Device URLs: one parser shared by every device layer (:mod:`.registry` opens them).
 
 A URL chooses the transport, as ``serial_for_url`` does in pyserial, so callers need no
 ``if sim:``.  Examples::
@@ -6,7 +6,7 @@ A URL chooses the transport, as ``serial_for_url`` does in pyserial, so callers 
     sim://stage?world=default&time_scale=20   -> ("sim", "stage", {"world": "default", ...})
     serial:///dev/ttyUSB0                     -> ("serial", "/dev/ttyUSB0", {})
     serial://55000123                         -> ("serial", "55000123", {})
-    usb://0403:faf0?serial=123                -> ("usb", "0403:faf0", {"serial": "123"})
+    usb://1209:0001/PTOF0001                  -> ("usb", "1209:0001/PTOF0001", {})
 
 The location is the URL's netloc followed by its path, so both ``serial:///dev/x`` (empty
 netloc) and ``serial://55000123`` (netloc only) give what the user meant.
@@ -16,8 +16,7 @@ from __future__ import annotations
 from typing import Dict, Mapping, NamedTuple, Optional
 from urllib.parse import parse_qsl, unquote, urlsplit
 
-_TRUE = {"1", "true", "yes", "on"}
-_FALSE = {"0", "false", "no", "off"}
+from ..parse import parse_bool
 
 
 class DeviceURL(NamedTuple):
@@ -41,11 +40,6 @@ def parse_url(url: str) -> DeviceURL:
     return DeviceURL(parts.scheme.lower(), unquote(parts.netloc + parts.path), query)
 
 
-def query_str(query: Mapping[str, str], key: str, default: Optional[str] = None) -> Optional[str]:
-    """The raw value of ``key``, or ``default``."""
-    return query.get(key, default)
-
-
 def query_float(query: Mapping[str, str], key: str, default: Optional[float] = None) -> Optional[float]:
     """``key`` as a float, or ``default`` when absent; ValueError names the key when bad."""
     if key not in query:
@@ -67,15 +61,26 @@ def query_int(query: Mapping[str, str], key: str, default: Optional[int] = None)
 
 
 def query_bool(query: Mapping[str, str], key: str, default: Optional[bool] = None) -> Optional[bool]:
-    """``key`` as a bool (1/0, true/false, yes/no, on/off; a bare ``?key`` is true)."""
+    """``key`` as a bool (:func:`politof_node.parse.parse_bool`; a bare ``?key`` is true)."""
     if key not in query:
         return default
-    v = query[key].strip().lower()
-    if v in _TRUE or v == "":
+    if not query[key].strip():
         return True
-    if v in _FALSE:
-        return False
-    raise ValueError(f"URL parameter {key}={query[key]!r} is not a boolean")
+    try:
+        return parse_bool(query[key])
+    except ValueError:
+        raise ValueError(f"URL parameter {key}={query[key]!r} is not a boolean") from None
 
 
-__all__ = ["DeviceURL", "parse_url", "query_str", "query_float", "query_int", "query_bool"]
+def query_value(query: Mapping[str, str], key: str, kind: type):
+    """``query[key]`` as ``kind`` (float, int, bool; anything else: the text as given)."""
+    if kind is bool:
+        return query_bool(query, key)
+    if kind is int:
+        return query_int(query, key)
+    if kind is float:
+        return query_float(query, key)
+    return query[key]
+
+
+__all__ = ["DeviceURL", "parse_url", "query_float", "query_int", "query_bool", "query_value"]

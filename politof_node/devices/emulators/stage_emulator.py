@@ -77,12 +77,12 @@ from collections import Counter, deque
 from dataclasses import dataclass, fields, replace
 from typing import Deque, List, Optional, Tuple
 
-from . import apt
+from .. import apt
+from ..apt import MAX_ACCELERATION_DEG_S2, MAX_VELOCITY_DEG_S
+from .simworld import get_world
 
 _log = logging.getLogger(__name__)
 
-MAX_VELOCITY_DEG_S = 10.0       #: K10CR1 limit (HARDWARE.md; K10CR2: 20 deg/s)
-MAX_ACCELERATION_DEG_S2 = 20.0  #: acceleration limit used by QMI's K10CR1 driver
 DEFAULT_SERIAL = 55000123       #: serial numbers of K10CR1 units start with 55
 _ENDLESS_DEG = 1.0e7            #: target distance of moves that only MOVE_STOP ends [deg]
 #: control-panel SET ids and their data lengths [APT p.68-74]; REQ = SET + 1, GET = SET + 2
@@ -186,15 +186,6 @@ def plan_move(t0: float, x0: float, v0: float, target: float, vmax: float, acc: 
         segs.append(_Segment(t, t3, x, s * vmax, -s * acc))
         t += t3
     return Profile(segs, t, target, int(s))
-
-
-def move_duration_s(distance_deg: float, velocity_deg_s: float, acceleration_deg_s2: float) -> float:
-    """Duration [s] of a trapezoidal move from rest to rest over ``distance_deg``."""
-    d = abs(distance_deg)
-    v, a = velocity_deg_s, acceleration_deg_s2
-    if d <= v * v / a:
-        return 2.0 * math.sqrt(d / a)
-    return d / v + v / a
 
 
 def _fields(msg: apt.Message) -> dict:
@@ -365,10 +356,6 @@ class K10CR1Emulator:
             self._emu0 = 0.0
         return self._emu0 + (time.monotonic() - self._real0) * self.time_scale
 
-    def emu_time(self) -> float:
-        """Emulated time [s] since construction."""
-        return self._emu_now_raw()
-
     # -- power-on state -------------------------------------------------------------------------
     def _power_on(self, t: float, keep_position: bool) -> None:
         x, _ = self._profile.state(t)
@@ -419,7 +406,6 @@ class K10CR1Emulator:
                                             daemon=True)
             self._thread.start()
         if self.world is not None:
-            from .simworld import get_world
             get_world(self.world).register_stage(self.physical_angle_deg)
         _log.info("K10CR1 emulator %d on %s (%s), time_scale %.3g", self.serial_number,
                   self.port, self.pty_path, self.time_scale)
@@ -1119,5 +1105,4 @@ class K10CR1Emulator:
             self._next_status = max(self._next_status + self.status_period_s, now)
 
 
-__all__ = ["K10CR1Emulator", "Profile", "plan_move", "move_duration_s", "MAX_VELOCITY_DEG_S",
-           "MAX_ACCELERATION_DEG_S2", "DEFAULT_SERIAL"]
+__all__ = ["K10CR1Emulator", "Profile", "plan_move", "DEFAULT_SERIAL"]
