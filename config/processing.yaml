@@ -10,6 +10,7 @@ dehaze_A_inf: null
 gain_dn_per_e: 0.0106    # tap noise model for the confidence image (datasheet conversion gain)
 read_noise_dn: 0.88      # 83 e- dark noise x 0.0106 DN/e-
 confidence_tolerance_m: 0.01  # depth standard deviation at which confidence is 0.5
+min_confidence: 0.0      # confidence below which a pixel gets no depth, flag low_confidence (0: off)
 backscatter_smoothing_px: 3   # radius [px] of the average of A (0: per pixel, the paper)
 dop_origin: fog_start    # DoP of backscatter decays from the fog start ('camera': the paper's eq. 8)
 baselines: {}             # options of the baselines by name (docs/BASELINES.md)

@@ -179,6 +179,9 @@ class Settings:
     read_noise_dn: float = 0.88
     #: depth standard deviation [m] at which confidence is 0.5
     confidence_tolerance_m: float = 0.01
+    #: confidence [0, 1] below which a pixel gets no depth (NaN, flag LOW_CONFIDENCE), for
+    #: every method (politof_node.methods.registry); 0: off
+    min_confidence: float = 0.0
     #: options of the baselines (politof_node.methods.baselines.common.BaselineOptions), by name
     baselines: dict = field(default_factory=dict)
 
@@ -192,7 +195,7 @@ class Settings:
         if not (isinstance(self.backscatter_smoothing_px, int) and self.backscatter_smoothing_px >= 0):
             raise ConfigError("backscatter_smoothing_px: must be an integer >= 0")
         for name in ("min_amplitude_dn", "min_pdi_amplitude_dn", "min_depth_m", "max_depth_m",
-                     "gain_dn_per_e", "read_noise_dn", "confidence_tolerance_m"):
+                     "gain_dn_per_e", "read_noise_dn", "confidence_tolerance_m", "min_confidence"):
             setattr(self, name, _number(name, getattr(self, name)))
         if not 0 <= self.min_depth_m < self.max_depth_m:
             raise ConfigError("min_depth_m/max_depth_m: need 0 <= min < max")
@@ -202,6 +205,8 @@ class Settings:
         for name in ("gain_dn_per_e", "confidence_tolerance_m"):
             if not getattr(self, name) > 0:
                 raise ConfigError(f"{name}: must be > 0, got {getattr(self, name)}")
+        if not 0 <= self.min_confidence <= 1:
+            raise ConfigError(f"min_confidence: must be in [0, 1], got {self.min_confidence}")
         if self.dehaze_P is not None and not 0 < _number("dehaze_P", self.dehaze_P) <= 1:
             raise ConfigError(f"dehaze_P: must be in (0, 1] or null, got {self.dehaze_P}")
         if self.dehaze_A_inf is not None and not _number("dehaze_A_inf", self.dehaze_A_inf) > 0:

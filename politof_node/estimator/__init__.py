@@ -21,13 +21,13 @@ from .corrections import (ForwardDelayCorrection, ForwardDelayTable, WiggleCorre
                           apply_wiggle, forward_delay_of)
 from .descatter import DescatterResult, Descatterer, Removal, RobustDescatterer
 from .estimate import estimate_state, estimate_state_robust
-from .flags import (FLAG_NAMES, INVALID, LOW_AMPLITUDE, MEDIUM_ONLY, NO_BACKSCATTER, NO_MODEL,
-                    NO_SIGMA, PHASE_RANGE, SATURATED)
+from .flags import (FLAG_NAMES, INVALID, LOW_AMPLITUDE, LOW_CONFIDENCE, MEDIUM_ONLY,
+                    NO_BACKSCATTER, NO_MODEL, NO_SIGMA, PHASE_RANGE, SATURATED)
 from .options import REGULARIZATIONS, RobustSettings, robust_settings_for
 from .sigma import fog_presence, per_pixel_sigma, truncated_sigma, weighted_median
 from .state import RobustState, ScatteringState
 
-__all__ = ["FLAG_NAMES", "INVALID", "LOW_AMPLITUDE", "MEDIUM_ONLY", "NO_BACKSCATTER", "NO_MODEL",
+__all__ = ["FLAG_NAMES", "INVALID", "LOW_AMPLITUDE", "LOW_CONFIDENCE", "MEDIUM_ONLY", "NO_BACKSCATTER", "NO_MODEL",
            "NO_SIGMA", "PHASE_RANGE", "REGULARIZATIONS", "SATURATED", "DescatterResult",
            "Descatterer", "ForwardDelayCorrection", "ForwardDelayTable", "Removal",
            "RobustDescatterer", "RobustSettings", "RobustState", "ScatteringState",

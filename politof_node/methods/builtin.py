@@ -81,8 +81,8 @@ class EstimatorMethod(Method):
     def prepare(self, ctx: MethodContext, state: Optional[ScatteringState]) -> None:
         self.descatterer(ctx, state)
 
-    def descatter(self, ctx: MethodContext, state: Optional[ScatteringState],
-                  confidence: bool = True) -> MethodOutput:
+    def _descatter(self, ctx: MethodContext, state: Optional[ScatteringState],
+                   confidence: bool) -> MethodOutput:
         d = self.descatterer(ctx, state)
         return result_output(d.descatter(ctx.pair.cross, confidence=confidence), state)
 

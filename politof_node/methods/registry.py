@@ -9,7 +9,9 @@ A method (:class:`Method`) has two steps, the same for all:
 
 so that a streaming core can estimate a state whenever a pair completes and descatter every
 cross frame with it, for any method, without knowing which one it runs. Calling a method on a
-context runs both (the state of the context, if it has one, instead of the first).
+context runs both (the state of the context, if it has one, instead of the first). The
+``min_confidence`` setting is applied there, after every method's own step
+(:func:`apply_min_confidence`), so the streaming core, the CLI and the evaluation share it.
 ``politof process --method``, ``politof evaluate`` and the processing node's ``method``
 parameter all look methods up here (:func:`get_method`), so a method registered once is
 available everywhere. This module imports no method: :mod:`politof_node.methods` lists the
@@ -25,6 +27,7 @@ import numpy as np
 
 from ..capture import Capture
 from ..config import Calibration, ConfigError, Settings
+from ..estimator.flags import LOW_CONFIDENCE
 from ..estimator.state import ScatteringState
 from ..geometry import Geometry
 from ..phasor import Frame, PolarizerPair, polarizer_pair
@@ -107,7 +110,16 @@ class Method:
     def descatter(self, ctx: MethodContext, state: Optional[ScatteringState],
                   confidence: bool = True) -> MethodOutput:
         """The method's output for the context's cross frame with ``state`` (None: no state
-        yet). ``confidence=False``: the confidence may be left out (None)."""
+        yet), thresholded by ``ctx.settings.min_confidence`` (:func:`apply_min_confidence`).
+        ``confidence=False``: the confidence may be left out (None); it is computed all the
+        same when the threshold needs it."""
+        min_conf = ctx.settings.min_confidence
+        out = self._descatter(ctx, state, confidence or min_conf > 0)
+        return apply_min_confidence(out, min_conf)
+
+    def _descatter(self, ctx: MethodContext, state: Optional[ScatteringState],
+                   confidence: bool) -> MethodOutput:
+        """The method's own output (:meth:`descatter` without the threshold)."""
         raise NotImplementedError
 
     def __call__(self, ctx: MethodContext) -> MethodOutput:
@@ -129,9 +141,22 @@ class FunctionMethod(Method):
     def estimate(self, ctx: MethodContext) -> Optional[ScatteringState]:
         return None if self.estimate_fn is None else self.estimate_fn(ctx)
 
-    def descatter(self, ctx: MethodContext, state: Optional[ScatteringState],
-                  confidence: bool = True) -> MethodOutput:
+    def _descatter(self, ctx: MethodContext, state: Optional[ScatteringState],
+                   confidence: bool) -> MethodOutput:
         return self.fn(dataclasses.replace(ctx, state=state))
+
+
+def apply_min_confidence(out: MethodOutput, min_confidence: float) -> MethodOutput:
+    """``out`` with NaN depth and flag LOW_CONFIDENCE where its confidence is below
+    ``min_confidence`` (in [0, 1]; 0: ``out`` itself, untouched). An output without a
+    confidence has nothing to threshold: it is returned as it is."""
+    if not min_confidence > 0 or out.confidence is None:
+        return out
+    low = np.asarray(out.confidence) < min_confidence
+    depth = np.where(low, np.float32(np.nan), out.depth).astype(np.float32, copy=False)
+    flags = np.zeros(low.shape, np.uint8) if out.flags is None else out.flags
+    flags = flags | (low.view(np.uint8) * np.uint8(LOW_CONFIDENCE))
+    return dataclasses.replace(out, depth=depth, flags=flags)
 
 
 #: name -> factory(options) of a new :class:`Method` (options: a mapping, or None)

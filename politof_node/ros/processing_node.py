@@ -69,7 +69,7 @@ Live tuning (dynamic_reconfigure, cfg/Processing.cfg: ``rosrun rqt_reconfigure
 rqt_reconfigure``, ``rosrun dynamic_reconfigure dynparam set /camera/processing
 max_depth_m 1.2`` or ``dynamic_reconfigure.client.Client``): ``method`` and the settings
 ``backscatter_smoothing_px``, ``min_depth_m``, ``max_depth_m``, ``min_amplitude_dn``,
-``confidence_tolerance_m`` (politof_node.ros.tuning). A change takes effect from the next
+``confidence_tolerance_m``, ``min_confidence`` (politof_node.ros.tuning). A change takes effect from the next
 frame: a fresh core with the new method and settings, whose scattering state restarts with
 the next parallel + cross pair. A refused change (``min_depth_m >= max_depth_m``, an unknown
 method, ...) is logged with its reason and the previous values are returned to the client.

@@ -5,7 +5,7 @@ The options users tune on the robot: the depth ``method`` and the estimator sett
 :data:`TUNABLE_SETTINGS`. A change is checked as a whole before the node uses it: the
 settings must make a valid :class:`~politof_node.config.Settings` (finite numbers,
 ``min_depth_m < max_depth_m``, an integer smoothing radius >= 0, a positive confidence
-tolerance, a non-negative amplitude threshold); an unknown method is refused by the core
+tolerance, a non-negative amplitude threshold, a confidence threshold in [0, 1]); an unknown method is refused by the core
 that would run it (the node builds it before accepting the change). A refused change raises
 :class:`~politof_node.config.ConfigError` naming the parameter and the reason.
 """
@@ -19,16 +19,17 @@ from ..config import ConfigError, Settings
 #: Settings fields tunable live, beside ``method`` (the names of cfg/Processing.cfg):
 #: radius [px] of the backscatter amplitude average, valid depth range [m], the cross
 #: amplitude [DN] below which a pixel is invalid, the depth deviation [m] at which the
-#: confidence is 0.5
+#: confidence is 0.5, the confidence [0, 1] below which a pixel gets no depth
 TUNABLE_SETTINGS = ("backscatter_smoothing_px", "min_depth_m", "max_depth_m",
-                    "min_amplitude_dn", "confidence_tolerance_m")
+                    "min_amplitude_dn", "confidence_tolerance_m", "min_confidence")
 #: every parameter of cfg/Processing.cfg
 TUNABLE = ("method",) + TUNABLE_SETTINGS
 
 
 #: the type of each parameter (cfg/Processing.cfg: str_t, int_t, double_t)
 TYPES = {"method": str, "backscatter_smoothing_px": int, "min_depth_m": float,
-         "max_depth_m": float, "min_amplitude_dn": float, "confidence_tolerance_m": float}
+         "max_depth_m": float, "min_amplitude_dn": float, "confidence_tolerance_m": float,
+         "min_confidence": float}
 
 
 def coerce(name: str, value):
