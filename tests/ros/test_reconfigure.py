@@ -1,7 +1,7 @@
 """Live tuning of the processing node through dynamic_reconfigure's own client, on the
 emulated system (sim.launch, 160x120): a new max depth shows in the published depth's valid
 pixels from the next frames on; bad values are refused with the old ones kept; the method
-can be switched; a respawned node comes back with the tuned values."""
+can be switched; a confidence threshold drops the low-confidence pixels; a respawned node comes back with the tuned values."""
 import os
 import signal
 import time
@@ -103,6 +103,50 @@ def test_method_switches_live(system):
             diag.times[diag.msgs.index(m)] > t
     assert diag.wait_for(says_cross, 30) is not None
     assert len(_frames_after(depth, time.monotonic(), 3)) == 3
+
+
+def _by_stamp(msgs):
+    return {m.header.stamp.to_nsec(): m for m in msgs}
+
+
+def test_min_confidence_drops_the_low_confidence_pixels_live(system):
+    """With nobody on confidence/image, a threshold still drops exactly the flagged pixels:
+    NaN in depth/image, 0 in depth/image_raw."""
+    from politof_node.estimator import LOW_CONFIDENCE
+    depth, client = system["depth"], system["client"]
+    flags = Collector(f"/{NS}/flags/image", Image, keep=60)
+    raw = Collector(f"/{NS}/depth/image_raw", Image, keep=60)
+    conf = Collector(f"/{NS}/confidence/image", Image, keep=5)
+    try:
+        c = image_array(conf.wait(1, 60)[-1])
+        conf.close()
+        before = [image_array(m) for m in depth.wait(3, 30)[-3:]]
+        thr = float(np.median(c[np.isfinite(before[-1])]))      # about half the valid pixels
+        assert 0 < thr < 1
+        t = time.monotonic()
+        cfg = client.update_configuration({"min_confidence": thr})
+        assert cfg["min_confidence"] == pytest.approx(thr)
+        assert rospy.get_param(f"{NODE}/min_confidence") == pytest.approx(thr)
+        after = _frames_after(depth, t, 6)
+        assert len(after) == 6, system["launch"].output()[-3000:]
+        fl, rw = _by_stamp(flags.wait(1, 30)), _by_stamp(raw.wait(1, 30))
+        checked = 0
+        for m in after[-3:]:
+            k = m.header.stamp.to_nsec()
+            if k not in fl or k not in rw:
+                continue
+            d, low = image_array(m), (image_array(fl[k]) & LOW_CONFIDENCE) != 0
+            assert np.all(np.isnan(d[low])) and np.all(image_array(rw[k])[low] == 0)
+            assert 0 < np.count_nonzero(low) and np.isfinite(d).sum() < 0.8 * np.mean(
+                [np.isfinite(a).sum() for a in before])
+            checked += 1
+        assert checked > 0
+        cfg = client.update_configuration({"min_confidence": 0.0})
+        assert cfg["min_confidence"] == 0.0
+    finally:
+        flags.close()
+        raw.close()
+        conf.close()
 
 
 def _pid(master, name):
