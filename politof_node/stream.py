@@ -34,7 +34,9 @@ A method whose ``needs_state`` is set (the estimator and its robust variants) ho
 frames until the first state exists unless ``publish_without_state``; a method without states
 (``estimate`` gives None) gives no :class:`StateOutput`. A method that raises
 :class:`~politof_node.methods.NeedsParallelFrame` has its cross frame held until a parallel
-frame comes; any other exception is a fault and reaches the caller.
+frame comes; any other exception is a fault and reaches the caller. The confidence is
+computed only for a ``wants`` that has it, unless the settings' ``min_confidence`` needs it
+(:meth:`~politof_node.methods.Method.descatter` applies the threshold).
 """
 from __future__ import annotations
 
