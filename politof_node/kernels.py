@@ -300,3 +300,34 @@ def decode_raw12(data, out):
         b2 = np.uint16(data[3 * p + 2])
         out[2 * p] = (b0 << 4) | (b2 & 0x0F)
         out[2 * p + 1] = (b1 << 4) | (b2 >> 4)
+
+
+@njit(**_JIT)
+def normals_fast(key, k_table, w_table, out, rejected):
+    """The ziggurat's first pass of ``sim.noise`` over flat float32 ``out``: sample ``i`` from
+    SplitMix64 word ``i`` of stream ``key`` (uint64) where the word's abscissa lies inside its
+    layer (``j < k_table[layer]``: ``+-j w_table[layer]``), NaN elsewhere. Returns how many
+    were left (NaN); the first ``rejected.size`` of their indices go to ``rejected``
+    (``noise._settle`` finishes them). No branch but the rare rejection: the sign is a
+    table lookup."""
+    golden = np.uint64(0x9E3779B97F4A7C15)
+    mix1 = np.uint64(0xBF58476D1CE4E5B9)
+    mix2 = np.uint64(0x94D049BB133111EB)
+    one = np.uint64(1)
+    sign = np.array([1.0, -1.0], np.float32)
+    cap = rejected.size
+    m = 0
+    for i in range(out.size):
+        z = key + (np.uint64(i) + one) * golden
+        z = (z ^ (z >> np.uint64(30))) * mix1
+        z = (z ^ (z >> np.uint64(27))) * mix2
+        z = z ^ (z >> np.uint64(31))
+        idx = z & np.uint64(0xFF)
+        j = np.uint32((z >> np.uint64(9)) & np.uint64(0x7FFFFF))
+        out[i] = np.float32(j) * w_table[idx] * sign[(z >> np.uint64(8)) & one]
+        if j >= k_table[idx]:
+            out[i] = np.float32(np.nan)
+            if m < cap:
+                rejected[m] = i
+            m += 1
+    return m
