@@ -238,17 +238,27 @@ def root_weights(A, ok, disc, c, R, s, saturated, c0, c1, w):
 # (``sim/world.py``, ``sim/sensor.py``, ``devices/usb_protocol.py`` hold the numpy reference)
 # --------------------------------------------------------------------------------------------
 @njit(**_JIT)
-def phase_means(s, zr, zi, cos_k, sin_k, t, out):
-    """Mean electrons of P phase frames ``out`` (P, H, W): ``(zr cos_k + zi sin_k + s) t``,
-    the float32 steps of ``World.render_phase_frames`` in its order."""
+def phase_means_at_angle(base, s_pol, s_unpol, zr_pol, zi_pol, zr_unpol, zi_unpol, tp, tu,
+                         cos_k, sin_k, t, out):
+    """Mean electrons of P phase frames ``out`` (P, H, W): ``(zr cos_k + zi sin_k + s) t``
+    (the float32 steps of ``World.phase_means``' numpy loop in its order) of the light behind
+    the detector polarizer, combined per pixel from the angle-independent parts of
+    ``World.angle_parts``: ``s = base + tp s_pol + tu s_unpol``, ``z = tp z_pol + tu
+    z_unpol`` (``ExpectedPhasors.at_angle``'s float32 steps), so that any polarizer angle
+    costs one pass."""
     P, H, W = out.shape
-    for k in range(P):
-        c, sn = cos_k[k], sin_k[k]
-        for i in range(H):
-            for j in range(W):
-                m = zr[i, j] * c
-                m = m + zi[i, j] * sn
-                m = m + s[i, j]
+    for i in range(H):
+        for j in range(W):
+            s = base[i, j] + tp * s_pol[i, j]
+            s = s + tu * s_unpol[i, j]
+            zr = tp * zr_pol[i, j]
+            zr = zr + tu * zr_unpol[i, j]
+            zi = tp * zi_pol[i, j]
+            zi = zi + tu * zi_unpol[i, j]
+            for k in range(P):
+                m = zr * cos_k[k]
+                m = m + zi * sin_k[k]
+                m = m + s
                 out[k, i, j] = m * t
 
 
@@ -331,3 +341,4 @@ def normals_fast(key, k_table, w_table, out, rejected):
                 rejected[m] = i
             m += 1
     return m
+

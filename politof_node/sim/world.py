@@ -193,6 +193,9 @@ class World:
                                n_max=int(n_max))
         self._phasors: Dict[float, ExpectedPhasors] = {}
         self._angle_cache: "OrderedDict[tuple, tuple]" = OrderedDict()
+        self._angle_parts: Dict[float, tuple] = {}
+        self._means: "OrderedDict[tuple, np.ndarray]" = OrderedDict()
+        self._means_bytes = 0
         self._bs_offsets = None
         # emulated devices render from their own threads: fill the caches once
         self._lock = threading.RLock()
@@ -428,31 +431,78 @@ class World:
                 self._angle_cache.popitem(last=False)
             return val
 
-    # -- rendering ---------------------------------------------------------------------------
-    def render_phase_frames(self, angle_deg: float, fmod_hz: float, shifts_rad,
-                            tint_s: Optional[float] = None, illumination: bool = True,
-                            rng: Optional[np.random.Generator] = None) -> np.ndarray:
-        """Raw tap frames (P, H, W) float32 [DN] for the P reference shifts ``shifts_rad``.
+    def angle_parts(self, fmod_hz: float):
+        """The angle-independent images [e-/s per tap] of the light behind the detector
+        polarizer at ``fmod_hz`` (cached per frequency), float32 (H, W) each: ``base`` (ambient
+        + dark current), offsets ``s_pol``, ``s_unpol`` and phasor parts ``zr_pol``,
+        ``zi_pol``, ``zr_unpol``, ``zi_unpol`` of the polarized and unpolarized light. At angle
+        theta, ``s = base + tp s_pol + tu s_unpol`` and ``z = tp z_pol + tu z_unpol`` with
+        ``tp = cos^2 theta + leak sin^2 theta``, ``tu = (1 + leak) / 2`` (Malus's law; the
+        float32 sums of :meth:`ExpectedPhasors.at_angle`)."""
+        f = float(fmod_hz)
+        with self._lock:
+            hit = self._angle_parts.get(f)
+            if hit is None:
+                e = self.expected_phasors(f)
+                z_pol = e.z_target_pol + e.z_bs_pol
+                z_unpol = e.z_target_unpol + e.z_bs_unpol
+                hit = tuple(np.ascontiguousarray(a, np.float32) for a in (
+                    e.ambient + np.float32(e.dark_e_per_s), e.s_target_pol + e.s_bs_pol,
+                    e.s_target_unpol + e.s_bs_unpol, z_pol.real, z_pol.imag, z_unpol.real,
+                    z_unpol.imag))
+                self._angle_parts[f] = hit
+            return hit
 
-        ``angle_deg``: detector polarizer angle relative to the source's; ``tint_s``:
-        integration time per frame [s] (default: the sensor's). Noise (unless the sensor is
-        noiseless), full well and 12 bits applied; each frame has its own noise.
-        ``illumination=False``: the ambient frames (illumination off, same integration): P
-        frames of ambient light + dark current, each with its own noise, shape (P, H, W) too.
-        ``rng``: default the world's Generator.
-        """
+    def _transmissions(self, angle_deg: float):
+        """(tp, tu) float32: detector polarizer transmission of polarized and unpolarized
+        light at ``angle_deg`` (ExpectedPhasors.at_angle's)."""
+        th = math.radians(float(angle_deg))
+        leak = self.polarizer_leak
+        return (np.float32(math.cos(th) ** 2 + leak * math.sin(th) ** 2),
+                np.float32(0.5 * (1.0 + leak)))
+
+    # -- rendering ---------------------------------------------------------------------------
+    #: bound of the cache of noise-free phase means [bytes] (:meth:`phase_means`)
+    MEANS_CACHE_BYTES = 64 << 20
+
+    def phase_means(self, angle_deg: float, fmod_hz: float, shifts_rad,
+                    tint_s: Optional[float] = None, illumination: bool = True) -> np.ndarray:
+        """Noise-free mean electrons (P, H, W) float32, read-only, of the P phase frames that
+        :meth:`render_phase_frames` digitizes; cached (least recently used first out, at most
+        :attr:`MEANS_CACHE_BYTES`) by the exact angle, frequency, shifts, integration time and
+        illumination, every input of the render (the scene, fog and camera are the World's
+        own and never change)."""
         tint = float(self.sensor.tint_s if tint_s is None else tint_s)
-        shifts = np.atleast_1d(np.asarray(shifts_rad, dtype=np.float64))
+        shifts = tuple(float(x) for x in np.atleast_1d(np.asarray(shifts_rad, np.float64)))
+        key = ((float(angle_deg), float(fmod_hz), shifts, tint, True) if illumination
+               else (None, None, len(shifts), tint, False))
+        with self._lock:
+            hit = self._means.get(key)
+            if hit is not None:
+                self._means.move_to_end(key)
+                return hit
+            mean = self._render_means(angle_deg, fmod_hz, np.asarray(shifts), tint,
+                                      illumination)
+            mean.flags.writeable = False
+            self._means[key] = mean
+            self._means_bytes += mean.nbytes
+            while self._means_bytes > self.MEANS_CACHE_BYTES and len(self._means) > 1:
+                self._means_bytes -= self._means.popitem(last=False)[1].nbytes
+            return mean
+
+    def _render_means(self, angle_deg, fmod_hz, shifts, tint, illumination) -> np.ndarray:
         H, W = self.shape
         P = shifts.size
-        s, zr, zi = self._at_angle(angle_deg, fmod_hz)
         mean = np.empty((P, H, W), dtype=np.float32)
         t = np.float32(tint)
         if illumination and kernels.ENABLED:         # the loop below in one pass, same bits
-            kernels.phase_means(s, zr, zi,
-                                np.array([math.cos(x) for x in shifts], np.float32),
-                                np.array([math.sin(x) for x in shifts], np.float32), t, mean)
+            tp, tu = self._transmissions(angle_deg)
+            kernels.phase_means_at_angle(
+                *self.angle_parts(fmod_hz), tp, tu,
+                np.array([math.cos(x) for x in shifts], np.float32),
+                np.array([math.sin(x) for x in shifts], np.float32), t, mean)
         elif illumination:
+            s, zr, zi = self._at_angle(angle_deg, fmod_hz)
             for k in range(P):
                 # I_k = s + Re(z * exp(-1j*theta_k)) = s + zr*cos(theta_k) + zi*sin(theta_k)
                 np.multiply(zr, np.float32(math.cos(shifts[k])), out=mean[k])
@@ -462,6 +512,23 @@ class World:
         else:
             amb = (self._ambient + np.float32(self.sensor.dark_current_e_per_s)) * t
             mean[:] = amb
+        return mean
+
+    def render_phase_frames(self, angle_deg: float, fmod_hz: float, shifts_rad,
+                            tint_s: Optional[float] = None, illumination: bool = True,
+                            rng=None) -> np.ndarray:
+        """Raw tap frames (P, H, W) float32 [DN] for the P reference shifts ``shifts_rad``.
+
+        ``angle_deg``: detector polarizer angle relative to the source's; ``tint_s``:
+        integration time per frame [s] (default: the sensor's). Noise (unless the sensor is
+        noiseless), full well and 12 bits applied to the cached means of
+        :meth:`phase_means`; each frame has its own noise.
+        ``illumination=False``: the ambient frames (illumination off, same integration): P
+        frames of ambient light + dark current, each with its own noise, shape (P, H, W) too.
+        ``rng``: a numpy Generator or :class:`politof_node.sim.noise.FastNormal` (anything
+        with ``standard_normal(shape, dtype=np.float32)``), default the world's Generator.
+        """
+        mean = self.phase_means(angle_deg, fmod_hz, shifts_rad, tint_s, illumination)
         return self.sensor.digitize(mean, self.rng if rng is None else rng)
 
     def capture(self, angles_deg=(90.0, 0.0), fmod_hz=80e6, tint_s: Optional[float] = None,

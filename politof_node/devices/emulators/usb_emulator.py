@@ -28,7 +28,11 @@ talks to it through pyusb exactly as to real hardware. Behind the descriptors:
   emulated stage, the programmed frequency, reference shifts (MODREF applied) and
   integration time, and illumination off (ambient) when the bridge's illumination is off or
   the phase's STATIC_LED holds the LED low. Raw B is tap A half a cycle later
-  (``theta + pi``); A+B and A-B combine the two.
+  (``theta + pi``); A+B and A-B combine the two. The world caches the noise-free means of
+  every (angle, frequency, shifts, integration time, illumination) it renders
+  (``World.phase_means``), so a frame costs its noise (``sim.noise.FastNormal``, seeded by
+  ``seed``), digitizing and RAW12 packing (docs/SIMULATOR.md, "The emulated sensor's
+  caches").
 
 Time: frames become available when the device clock passes the end of their read-out (plus
 the USB transfer at ``usb_rate_bytes_per_s``); durations run ``time_scale`` times as fast
@@ -61,6 +65,7 @@ import usb.core
 from .. import mlx75027 as mlx
 from .. import usb_protocol as proto
 from ..errors import LimitError
+from ...sim.noise import FastNormal
 from ..usb_protocol import BridgeError, Flag, Request
 from .simworld import get_world
 
@@ -186,7 +191,7 @@ class BridgeModel:
         self.ambient_temp_c = float(ambient_temp_c)
         self.self_heating_c = float(self_heating_c)
         self.usb_rate = float(usb_rate_bytes_per_s)
-        self._rng = np.random.default_rng(seed)
+        self._noise = FastNormal(seed)
         self._jitter_rng = np.random.default_rng(seed + 1)
         # fault injection (counters)
         self.timeouts_pending = 0
@@ -579,7 +584,7 @@ class BridgeModel:
             shifts = shifts + [s + math.pi for s in shifts]
         stack = self.world.world.render_phase_frames(
             first.angle_deg, first.fmod_hz, np.asarray(shifts), first.tint_s,
-            illumination=first.illuminated, rng=self._rng)
+            illumination=first.illuminated, rng=self._noise)
         n = len(items)
         for k, it in enumerate(items):
             a = self._to_output(stack[k], it.regs)
