@@ -313,32 +313,62 @@ def decode_raw12(data, out):
 
 
 @njit(**_JIT)
-def normals_fast(key, k_table, w_table, out, rejected):
-    """The ziggurat's first pass of ``sim.noise`` over flat float32 ``out``: sample ``i`` from
-    SplitMix64 word ``i`` of stream ``key`` (uint64) where the word's abscissa lies inside its
-    layer (``j < k_table[layer]``: ``+-j w_table[layer]``), NaN elsewhere. Returns how many
-    were left (NaN); the first ``rejected.size`` of their indices go to ``rejected``
-    (``noise._settle`` finishes them). No branch but the rare rejection: the sign is a
-    table lookup."""
-    golden = np.uint64(0x9E3779B97F4A7C15)
-    mix1 = np.uint64(0xBF58476D1CE4E5B9)
-    mix2 = np.uint64(0x94D049BB133111EB)
+def _splitmix(key, c):
+    """SplitMix64's word ``c`` (uint64) of stream ``key`` (``sim.noise.splitmix``)."""
+    z = key + (c + np.uint64(1)) * np.uint64(0x9E3779B97F4A7C15)
+    z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+    z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+    return z ^ (z >> np.uint64(31))
+
+
+@njit(**_JIT)
+def _ziggurat_slow(key, tail_key, n, i, z, k_table, w_table, f_table, r):
+    """Sample ``i`` whose first word ``z`` its layer did not accept at once: the wedge test
+    or the tail, then the next attempt's word (``sim.noise._settle``'s steps, one sample)."""
+    one = np.uint64(1)
+    attempt = np.uint64(0)
+    while True:
+        c = attempt * n + np.uint64(i)
+        if attempt > 0:
+            z = _splitmix(key, c)
+        idx = z & np.uint64(0xFF)
+        j = np.uint32((z >> np.uint64(9)) & np.uint64(0x7FFFFF))
+        x = np.float32(j) * w_table[idx]
+        neg = (z >> np.uint64(8)) & one
+        if j < k_table[idx]:
+            return -x if neg else x
+        if idx == 0:                                   # the tail (sim.noise._tail)
+            t = np.uint64(0)
+            while True:
+                base = np.uint64(2) * c + t * np.uint64(1 << 40)
+                u1 = np.float64(_splitmix(tail_key, base) >> np.uint64(11)) + 1.0
+                u2 = np.float64(_splitmix(tail_key, base + one) >> np.uint64(11)) + 1.0
+                xt = -np.log(u1 * 2.0 ** -53) / r
+                yt = -np.log(u2 * 2.0 ** -53)
+                if yt + yt > xt * xt:
+                    x = np.float32(r + xt)
+                    return -x if neg else x
+                t += one
+        u = np.float64(z >> np.uint64(40)) * 2.0 ** -24
+        xw = np.float64(x)
+        if f_table[idx] + u * (f_table[idx - 1] - f_table[idx]) < np.exp(-0.5 * xw * xw):
+            return -x if neg else x
+        attempt += one
+
+
+@njit(**_JIT)
+def normals(key, tail_key, k_table, w_table, f_table, r, out):
+    """Standard normal float32 samples ``out`` (flat) of ``sim.noise``'s stream ``key``:
+    sample ``i`` from SplitMix64 word ``i`` where its abscissa lies inside its layer (``j <
+    k_table[layer]``: ``+-j w_table[layer]``, no branch but the rare rejection: the sign is
+    a table lookup), else by :func:`_ziggurat_slow`."""
     one = np.uint64(1)
     sign = np.array([1.0, -1.0], np.float32)
-    cap = rejected.size
-    m = 0
+    n = np.uint64(out.size)
     for i in range(out.size):
-        z = key + (np.uint64(i) + one) * golden
-        z = (z ^ (z >> np.uint64(30))) * mix1
-        z = (z ^ (z >> np.uint64(27))) * mix2
-        z = z ^ (z >> np.uint64(31))
+        z = _splitmix(key, np.uint64(i))
         idx = z & np.uint64(0xFF)
         j = np.uint32((z >> np.uint64(9)) & np.uint64(0x7FFFFF))
         out[i] = np.float32(j) * w_table[idx] * sign[(z >> np.uint64(8)) & one]
         if j >= k_table[idx]:
-            out[i] = np.float32(np.nan)
-            if m < cap:
-                rejected[m] = i
-            m += 1
-    return m
-
+            out[i] = _ziggurat_slow(key, tail_key, n, i, z, k_table, w_table, f_table, r)

@@ -2,21 +2,21 @@
 
 :class:`FastNormal` has the one method of ``numpy.random.Generator`` that
 :meth:`politof_node.sim.sensor.SensorModel.digitize` uses, ``standard_normal(shape,
-dtype=np.float32)``, at about a tenth of its cost: a frame's noise is the exact normal
+dtype=np.float32)``, at a fraction of its cost: a frame's noise is the exact normal
 distribution, drawn with Marsaglia and Tsang's ziggurat (256 layers, 23-bit abscissae, as
 numpy's own float32 normals) from counter-based 64-bit words: word ``c`` of a frame is
 SplitMix64's output for state ``key + (c + 1) * 0x9E3779B97F4A7C15`` (Steele, Lea and Flood
 2014; it passes BigCrush), ``key`` a fresh 64-bit draw of numpy's default Generator per frame.
 
 Sample ``i`` of an ``n``-sample frame first takes word ``i``: bits 0-7 pick the layer, bit 8
-the sign, bits 9-31 the abscissa; ~99 % are accepted at once (``kernels.normals_fast`` does
-this pass in one loop, its numpy twin :func:`_first_pass` the same integer and float32
-steps). The rest (the wedges and the tail beyond r = 3.654) are settled by
-:func:`_settle`, the same numpy code on both paths: bits 40-63 of the word are the uniform of
-the wedge test, the tail's uniforms come from the key ``key ^ TAIL_KEY`` (:func:`_tail`,
-which tries until it has a tail sample); a sample that the wedge test rejects tries word
-``a n + i`` at attempt ``a``.
-So a frame's noise has the same bits with and without numba.
+the sign, bits 9-31 the abscissa; ~99 % are accepted at once. The rest: the layer's wedge
+test (bits 40-63 of the word are its uniform), or in the base layer the tail beyond r = 3.654
+(uniforms from the key ``key ^ TAIL_KEY``, tried until a tail sample comes, :func:`_tail`);
+a sample that the wedge test rejects tries word ``a n + i`` at attempt ``a``.
+``kernels.normals`` does this sample by sample in one loop, :func:`_first_pass` and
+:func:`_settle` the same integer and float steps with numpy, so a frame's noise has the same
+bits with and without numba (up to the last bit of ``exp``/``log`` in a wedge or tail
+decision: libm's and numpy's may differ there, a chance below 1e-6 per frame).
 """
 from __future__ import annotations
 
@@ -84,8 +84,8 @@ def _abscissa(z: np.ndarray):
 
 
 def _first_pass(key: np.uint64, out: np.ndarray) -> np.ndarray:
-    """numpy twin of ``kernels.normals_fast``: ``out`` (flat float32) gets the samples that
-    word ``i`` accepts at once, NaN elsewhere; returns the indices of the others."""
+    """``out`` (flat float32) gets the samples that word ``i`` accepts at once, NaN
+    elsewhere; returns the indices of the others."""
     z = splitmix(key, np.arange(out.size, dtype=np.uint64))
     _, x, ok, neg = _abscissa(z)
     out[:] = np.where(ok, np.where(neg, -x, x), np.float32(np.nan))
@@ -143,12 +143,9 @@ def standard_normal_f32(key: int, out: np.ndarray) -> np.ndarray:
     (the same bits with the numba kernel and without); returns ``out``."""
     key = np.uint64(key)
     if kernels.ENABLED:
-        rejected = np.empty(out.size // 16 + 64, np.intp)    # ~1.2 % are rejected
-        m = kernels.normals_fast(key, ZIG_K, ZIG_W, out, rejected)
-        todo = rejected[:m] if m <= rejected.size else np.flatnonzero(np.isnan(out))
+        kernels.normals(key, key ^ TAIL_KEY, ZIG_K, ZIG_W, ZIG_F, ZIG_R, out)
     else:
-        todo = _first_pass(key, out)
-    _settle(key, out, todo)
+        _settle(key, out, _first_pass(key, out))
     return out
 
 
