@@ -1,6 +1,6 @@
 """processing_node: polarimetric taps in, descattered depth, point cloud and state out.
 
-A thin shell over :class:`politof_node.ros.processing.ProcessingCore` (pairing, scattering
+A thin shell over :class:`politof_node.stream.ProcessingCore` (pairing, scattering
 state, descattering; METHOD.md section 6). The subscriber callback only sorts messages into
 newest-frame-wins slots (one for parallel, one for cross frames,
 :class:`politof_node.ros.latest.LatestSlots`); a worker thread decodes, checks and processes
@@ -81,7 +81,8 @@ frame id):
   ``backscatter/phase`` (32FC1)          its phase psi [rad]
   ``flags/image`` (mono8)                pixel flags (politof_node.estimator constants)
   ``dehazed/image`` (32FC1)              instant-dehazing intensity of each pair [DN]
-                                         (seed 001), header of the pair's cross frame
+                                         (seed 001), header of the pair's cross frame; the
+                                         transmission bounded below by dehaze.T_MIN (0.1)
   ``scattering_state`` (politof_node/ScatteringState, latched)  each new state
   ``/diagnostics`` (diagnostic_msgs/DiagnosticArray)  rates, input latency (stamp -> taps
                                          received) and latency (stamp -> outputs
@@ -99,12 +100,13 @@ from dataclasses import dataclass, field
 from typing import Set
 
 import numpy as np
+import yaml
 
 from ..config import (ConfigError, from_dict, load_calibration, load_settings, to_dict)
 from ..config import Calibration, Settings
 from ..units import sigma_per_m_from_per_rad
 from .diagnostics import OK, WARN, Counts, GcPauses, RateMeter, Window
-from .processing import CrossOutput, ProcessingCore, StateOutput
+from ..stream import CrossOutput, ProcessingCore, StateOutput
 
 
 @dataclass
@@ -193,7 +195,7 @@ class ProcessingNode:
         self._robust_summary = ""
         if self.core.robust is not None:
             import dataclasses
-            from ..robust.core import RobustSettings
+            from ..estimator import RobustSettings
             base = RobustSettings()
             self._robust_summary = ", ".join(
                 f"{f.name}={getattr(self.core.robust, f.name)!r}"
@@ -244,12 +246,15 @@ class ProcessingNode:
     # -- callback: classify and hand over, nothing else ---------------------------------------
     def _on_taps(self, msg) -> None:
         import rospy
-        from .taps import classify
+        from .taps import classify, polarizer_angle
         self.rate_in.tick()
         self.latency_in.add((rospy.Time.now() - msg.header.stamp).to_sec())
         kind = classify(msg, self.cfg.angle_tolerance_deg)
         if kind is None:
             self.malformed.inc("unknown_angle")
+            self.last_error = (f"unknown_angle: polarizer angle {polarizer_angle(msg)} deg is "
+                               f"neither parallel (0) nor cross (90) within "
+                               f"{self.cfg.angle_tolerance_deg} deg")
             return
         self.slots.put(kind, (msg, rospy.get_time()))
 
@@ -376,6 +381,8 @@ class ProcessingNode:
         m.backscatter_energy_dn = float(s.backscatter_energy)
         m.fmod_hz = float(s.fmod_hz)
         m.phase_model = s.phase_model
+        m.dop_origin = s.dop_origin
+        m.robust_options = yaml.safe_dump(s.robust, sort_keys=True) if s.robust else ""
         m.valid = s.valid
         m.parallel_stamp = o.parallel.header.stamp
         m.cross_stamp = o.cross.header.stamp

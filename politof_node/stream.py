@@ -1,0 +1,320 @@
+"""The streaming core (the processing node's, without ROS): pairs frames, keeps the
+scattering state, descatters every cross frame.
+
+Frames arrive one at a time, each a parallel (0 deg) or cross (90 deg) capture
+(:class:`DecodedTaps`). METHOD.md section 6: only sigma needs a parallel frame, so
+
+- a parallel frame is paired with the newest cross frame (or, if none is usable, with the
+  next one) and gives a new :class:`~politof_node.estimator.ScatteringState`;
+- every cross frame is descattered with the newest state; a cross frame that arrives before
+  any state is held (newest only) and descattered as soon as the first state exists, so the
+  first pair's cross frame gets its own pair's state.
+
+A new state costs several times a cross frame (the state, then per-pixel psi and R for a
+descatterer armed with it), so it need not hold up the stream:
+with ``state_lag_s`` > 0 it takes effect for the cross frames stamped at least
+``state_lag_s`` after the pair's newer frame (and always for the pair's own cross frame,
+and for any frame when there is no older state to use); until then cross frames are
+descattered with the previous state. Which frames get which state depends only on the
+frames' stamps and order, never on how long the computation took, so an ``executor``
+(e.g. a one-thread ``ThreadPoolExecutor``) can compute the state in the background and the
+results stay bit-identical with and without it. ``state_lag_s = 0``: the state applies from
+the frame that completes the pair on.
+
+Each parallel frame is used once. A pair is refused when the two frames differ in geometry
+(size, intrinsics, source offset, frequency) or lie more than ``max_pair_gap_s`` apart.
+The order of results depends only on the order of the frames, so the same frames (a bag)
+give bit-identical outputs.
+
+Every method (:func:`politof_node.methods.get_method`, with its ``options``) runs through
+the same two steps of :class:`~politof_node.methods.Method`: ``estimate`` a state when a pair
+completes (and ``prepare`` its per-state work, in the ``executor`` when there is one), then
+``descatter`` each cross frame with the newest state and the newest pairable parallel frame.
+A method whose ``needs_state`` is set (the estimator and its robust variants) holds cross
+frames until the first state exists unless ``publish_without_state``; a method without states
+(``estimate`` gives None) gives no :class:`StateOutput`. A method that raises
+:class:`~politof_node.methods.NeedsParallelFrame` has its cross frame held until a parallel
+frame comes; any other exception is a fault and reaches the caller.
+"""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any, Dict, List, Optional, Set
+
+import numpy as np
+
+from .config import Calibration, Settings
+from .dehaze import dehaze
+from .estimator import ScatteringState
+from .geometry import Geometry
+from .methods import MethodContext, MethodOutput, NeedsParallelFrame, geometry_for, get_method
+from .phasor import Frame, PolarizerPair, frame_from_taps
+
+#: per-cross-frame images the core can compute (the node asks only for subscribed ones)
+IMAGE_OUTPUTS = ("depth", "amplitude", "confidence", "backscatter_amplitude",
+                 "backscatter_phase", "flags")
+
+
+@dataclass
+class DecodedTaps:
+    """One checked capture at one polarizer state.
+
+    ``taps`` (4, H, W) uint16 raw DN in capture order, ``tap_order`` the index of the tap
+    at reference shift k*90 deg; ``ambient`` (H, W) uint16 or float32 DN (the mean of the
+    ambient frames); ``stamp`` [s]; ``kind`` 'parallel' or 'cross'; ``angle_deg`` polarizer
+    angle relative to the source; ``K`` (3, 3), ``dist`` OpenCV coefficients or None,
+    ``light_offset_m`` (3,) in the optical frame [m]; ``saturation_dn`` the sensor's
+    saturation level (the lower of it and the calibration's threshold is used; <= 0: the
+    calibration's). ``header`` and ``camera_info`` are the message's, carried through
+    untouched for the outputs.
+    """
+
+    stamp: float
+    seq_id: int
+    kind: str
+    angle_deg: float
+    taps: np.ndarray
+    ambient: np.ndarray
+    tap_order: list
+    fmod_hz: float
+    K: np.ndarray
+    dist: Optional[np.ndarray]
+    light_offset_m: np.ndarray
+    saturation_dn: float = 0.0
+    header: Any = None
+    camera_info: Any = None
+
+    @property
+    def shape(self):
+        return tuple(self.ambient.shape)
+
+
+@dataclass
+class CrossOutput:
+    """Results of one cross frame: ``images`` name -> (H, W) array (only those asked for:
+    depth float32 [m] NaN invalid, amplitude [DN], confidence [0, 1], backscatter_amplitude
+    [DN], backscatter_phase [rad], flags uint8); ``state`` used (None: no state yet);
+    ``frame`` the input; ``geometry`` for point clouds."""
+
+    frame: DecodedTaps
+    geometry: Geometry
+    images: Dict[str, np.ndarray]
+    state: Optional[ScatteringState]
+
+
+@dataclass
+class StateOutput:
+    """A new scattering state from the pair (``parallel``, ``cross``); ``dehazed`` (H, W)
+    float32 dehazed intensity [DN] of the pair when asked for (None otherwise or when the
+    dehazing finds no usable pixels)."""
+
+    state: ScatteringState
+    parallel: DecodedTaps
+    cross: DecodedTaps
+    dehazed: Optional[np.ndarray] = None
+
+
+@dataclass
+class _PendingState:
+    """A pair whose state is being computed (``result``: a Future, or the finished
+    ``(state, dehazed)`` when computed in line); it takes effect for frames stamped at or
+    after ``effective``."""
+
+    parallel: "_Held"
+    cross: "_Held"
+    effective: float
+    result: Any
+
+
+@dataclass
+class _Held:
+    frame: DecodedTaps
+    geometry: Geometry
+    phasors: Frame
+    calib: Calibration
+    used: bool = False          # a parallel frame: already paired; a cross frame: output
+
+
+
+
+class ProcessingCore:
+    """Stateful pairing + descattering (see the module docstring).
+
+    ``process(frame, wants)`` returns the outputs the frame triggers, in order: zero or one
+    :class:`StateOutput` then zero or one :class:`CrossOutput`. ``wants`` is the set of
+    image names (:data:`IMAGE_OUTPUTS`) plus ``'dehazed'`` someone listens to; an empty set
+    still keeps the state current but skips descattering. ``options`` go to the method
+    (:func:`~politof_node.methods.get_method`: the robust variants take
+    :class:`~politof_node.estimator.RobustSettings` fields, other methods none).
+    """
+
+    def __init__(self, calib: Calibration, settings: Settings, method: str = "polarimetric",
+                 max_pair_gap_s: float = 60.0, publish_without_state: bool = False,
+                 state_lag_s: float = 0.0, executor=None, options: Optional[dict] = None):
+        if not state_lag_s >= 0:
+            raise ValueError(f"state_lag_s: must be >= 0, got {state_lag_s}")
+        self.state_lag_s = float(state_lag_s)
+        self.executor = executor
+        self._pending: Optional[_PendingState] = None
+        self.calib = calib
+        self.settings = settings
+        #: the method, with its own caches (ValueError names the known ones)
+        self.method = get_method(method, options)
+        #: the robust options the method runs with (None: not a robust method)
+        self.robust = self.method.robust_options(calib)
+        self.max_pair_gap_s = float(max_pair_gap_s)
+        self.publish_without_state = bool(publish_without_state)
+        self.state: Optional[ScatteringState] = None
+        self._state_geometry: Optional[Geometry] = None
+        self._parallel: Optional[_Held] = None
+        self._cross: Optional[_Held] = None
+        self.counts = {"pairs": 0, "cross_out": 0, "pairs_refused": 0, "held_dropped": 0}
+
+    # -- per-frame setup ---------------------------------------------------------------------
+    def _calib_for(self, f: DecodedTaps) -> Calibration:
+        changes = {}
+        if list(f.tap_order) != list(self.calib.tap_order):
+            changes["tap_order"] = list(f.tap_order)
+        # the lower of the calibration's threshold (which may keep a margin below the full
+        # well) and the sensor's stated saturation level
+        if 0 < f.saturation_dn < self.calib.saturation_dn:
+            changes["saturation_dn"] = float(f.saturation_dn)
+        return dataclasses.replace(self.calib, **changes) if changes else self.calib
+
+    def geometry_for(self, f: DecodedTaps) -> Geometry:
+        # the core's own rule, so that the node and the offline tools always build the same
+        # geometry from the same setup
+        return geometry_for(f, self.calib, self.settings, f.fmod_hz)
+
+    def _hold(self, f: DecodedTaps) -> _Held:
+        cal = self._calib_for(f)
+        return _Held(frame=f, geometry=self.geometry_for(f),
+                     phasors=frame_from_taps(f.taps, f.ambient, cal), calib=cal)
+
+    def _pairable(self, p: _Held, c: _Held) -> bool:
+        return (p.geometry is c.geometry
+                and abs(p.frame.stamp - c.frame.stamp) <= self.max_pair_gap_s)
+
+    def _context(self, c: _Held, parallel: Optional[_Held],
+                 state: Optional[ScatteringState]) -> MethodContext:
+        """The method's view of cross frame ``c`` (frames one at a time: no capture)."""
+        pair = PolarizerPair(parallel=parallel.phasors if parallel is not None else None,
+                             cross=c.phasors)
+        return MethodContext(capture=None, pair=pair, geometry=c.geometry, calib=c.calib,
+                             settings=self.settings, state=state, stamp=c.frame.stamp)
+
+    # -- the state -------------------------------------------------------------------------
+    def _compute_state(self, p: _Held, c: _Held, want_dehazed: bool):
+        """(state or None, dehazed image or None), the method prepared for the state; touches
+        no attribute the stream uses, so it may run in another thread."""
+        ctx = self._context(c, p, None)
+        st = self.method.estimate(ctx)
+        self.method.prepare(ctx, st)
+        return st, (self._dehaze(p, c) if want_dehazed else None)
+
+    def _start_pair(self, p: _Held, c: _Held, wants: Set[str]) -> None:
+        p.used = True
+        args = (p, c, "dehazed" in wants)
+        res = (self.executor.submit(self._compute_state, *args) if self.executor is not None
+               else self._compute_state(*args))
+        self._pending = _PendingState(parallel=p, cross=c, result=res,
+                                      effective=max(p.frame.stamp, c.frame.stamp)
+                                      + self.state_lag_s)
+
+    def _adopt(self) -> List[StateOutput]:
+        """Make the pending state the current one (waiting for it if need be); its output,
+        none for a method without states."""
+        job, self._pending = self._pending, None
+        res = job.result
+        st, dehazed = res.result() if hasattr(res, "result") else res
+        self.counts["pairs"] += 1
+        if st is None:
+            return []
+        self.state = st
+        self._state_geometry = job.cross.geometry
+        return [StateOutput(state=st, parallel=job.parallel.frame, cross=job.cross.frame,
+                            dehazed=dehazed)]
+
+    def _dehaze(self, p: _Held, c: _Held) -> Optional[np.ndarray]:
+        try:
+            return dehaze(p.phasors.s, c.phasors.s, self.settings.dehaze_P,
+                          self.settings.dehaze_A_inf).radiance
+        except ValueError:
+            return None
+
+    def _has_state_for(self, g: Geometry) -> bool:
+        return self.state is not None and self._state_geometry is g
+
+    # -- outputs ---------------------------------------------------------------------------
+    def _cross_output(self, c: _Held, wants: Set[str]) -> Optional[CrossOutput]:
+        """The outputs of cross frame ``c``; None (the frame stays held) when the method
+        needs a parallel frame that has not come yet."""
+        img_wants = [k for k in IMAGE_OUTPUTS if k in wants]
+        state = self.state if self._has_state_for(c.geometry) else None
+        images: Dict[str, np.ndarray] = {}
+        if img_wants:
+            p = self._parallel
+            ctx = self._context(c, p if p is not None and self._pairable(p, c) else None,
+                                state)
+            try:
+                out = self.method.descatter(ctx, state, confidence="confidence" in img_wants)
+            except NeedsParallelFrame:
+                return None
+            images = _images(out, img_wants)
+        c.used = True
+        self.counts["cross_out"] += 1
+        return CrossOutput(frame=c.frame, geometry=c.geometry, images=images, state=state)
+
+    # -- entry point -----------------------------------------------------------------------
+    def process(self, f: DecodedTaps, wants: Set[str]) -> List[Any]:
+        """Feed one frame; returns the outputs it triggers (see the class docstring)."""
+        out: List[Any] = []
+        h = self._hold(f)
+        if self._pending is not None and f.stamp >= self._pending.effective:
+            out.extend(self._adopt())
+        if f.kind == "parallel":
+            self._parallel = h
+            c = self._cross
+            if c is not None and self._pairable(h, c):
+                if self._pending is not None:            # one pair at a time, in order
+                    out.extend(self._adopt())
+                self._start_pair(h, c, wants)
+                if not c.used or f.stamp >= self._pending.effective:
+                    out.extend(self._adopt())
+                if not c.used:
+                    co = self._cross_output(c, wants)
+                    if co is not None:
+                        out.append(co)
+            elif c is not None:
+                self.counts["pairs_refused"] += 1
+            return out
+        # a cross frame
+        prev = self._cross
+        if prev is not None and not prev.used:
+            self.counts["held_dropped"] += 1
+        self._cross = h
+        p = self._parallel
+        if p is not None and not p.used and self._pairable(p, h):
+            # the parallel frame came first (a bag starting on it, or the 'list' mode order):
+            # this frame is the pair's own cross frame and gets the pair's state
+            if self._pending is not None:
+                out.extend(self._adopt())
+            self._start_pair(p, h, wants)
+            out.extend(self._adopt())
+        if self._pending is not None and not self._has_state_for(h.geometry):
+            out.extend(self._adopt())                    # no older state to use meanwhile
+        if (self._has_state_for(h.geometry) or self.publish_without_state
+                or not self.method.needs_state):
+            co = self._cross_output(h, wants)
+            if co is not None:
+                out.append(co)
+        return out
+
+
+def _images(out: MethodOutput, wants: List[str]) -> Dict[str, np.ndarray]:
+    """The images of a method's output that are asked for (and that it gives)."""
+    found = {"depth": out.depth, "amplitude": out.amplitude, "confidence": out.confidence,
+             "flags": out.flags, "backscatter_amplitude": out.images.get("backscatter_amplitude"),
+             "backscatter_phase": out.images.get("backscatter_phase")}
+    return {k: np.asarray(found[k]) for k in wants if found[k] is not None}
