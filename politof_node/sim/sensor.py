@@ -99,7 +99,9 @@ class SensorModel:
     def digitize(self, mean_e: np.ndarray, rng: Optional[np.random.Generator]) -> np.ndarray:
         """Raw tap values [DN] float32 (same shape as ``mean_e``) from mean electrons per tap.
 
-        ``rng`` is needed when ``noise`` is on. Works in place on a float32 copy.
+        ``rng`` (a numpy Generator, or anything with its ``standard_normal(shape,
+        dtype=np.float32)``, e.g. :class:`politof_node.sim.noise.FastNormal`) is needed when
+        ``noise`` is on. Works in place on a float32 copy.
         """
         if self.noise and rng is None:
             raise ValueError("digitize: an rng is needed with noise on")
