@@ -613,14 +613,17 @@ class BridgeModel:
                 raise RuntimeError(f"emulator: rendered {values.shape}, header {h.height}x"
                                    f"{h.width}")
             payload = proto.encode_raw12(values, h.output_mode)
-        data = bytearray(proto.build_frame(h, payload))
-        if it.corrupt == "payload":
-            data[proto.HEADER_SIZE + len(payload) // 2] ^= 0x5A   # after the CRC: a bad frame
-        elif it.corrupt == "header":
-            data[20] ^= 0xFF
-        elif it.corrupt == "truncate":
-            del data[proto.HEADER_SIZE + len(payload) // 2:]
-        it.data = bytes(data)
+        data = proto.build_frame(h, payload)
+        if it.corrupt:
+            data = bytearray(data)
+            if it.corrupt == "payload":
+                data[proto.HEADER_SIZE + len(payload) // 2] ^= 0x5A   # after the CRC: bad
+            elif it.corrupt == "header":
+                data[20] ^= 0xFF
+            elif it.corrupt == "truncate":
+                del data[proto.HEADER_SIZE + len(payload) // 2:]
+            data = bytes(data)
+        it.data = data
 
     def _to_output(self, img: np.ndarray, regs: Dict[int, int]) -> np.ndarray:
         """World-resolution frame (Hw, Ww) -> this frame's pixels: the world covers the
@@ -717,7 +720,7 @@ class BridgeModel:
         while self.fifo and len(out) < max_bytes:
             it = self.fifo[0]
             n = min(max_bytes - len(out), len(it.data) - it.offset)
-            out += it.data[it.offset:it.offset + n]
+            out += memoryview(it.data)[it.offset:it.offset + n]
             it.offset += n
             if it.offset >= len(it.data):
                 self.fifo.popleft()
