@@ -210,14 +210,25 @@ def normals(key, tail_key, k_table, w_table, f_table, r, out):
     """Standard normal float32 samples ``out`` (flat) of ``sim.noise``'s stream ``key``:
     sample ``i`` from SplitMix64 word ``i`` where its abscissa lies inside its layer (``j <
     k_table[layer]``: ``+-j w_table[layer]``, no branch but the rare rejection: the sign is
-    a table lookup), else by :func:`_ziggurat_slow`."""
+    a table lookup); the others (NaN until then) afterwards by :func:`_ziggurat_slow`."""
     one = np.uint64(1)
     sign = np.array([1.0, -1.0], np.float32)
-    n = np.uint64(out.size)
+    cap = out.size // 16 + 64                      # ~1.2 % are rejected
+    rejected = np.empty(cap, np.intp)
+    m = 0
     for i in range(out.size):
         z = _splitmix(key, np.uint64(i))
         idx = z & np.uint64(0xFF)
         j = np.uint32((z >> np.uint64(9)) & np.uint64(0x7FFFFF))
         out[i] = np.float32(j) * w_table[idx] * sign[(z >> np.uint64(8)) & one]
         if j >= k_table[idx]:
-            out[i] = _ziggurat_slow(key, tail_key, n, i, z, k_table, w_table, f_table, r)
+            out[i] = np.float32(np.nan)
+            if m < cap:
+                rejected[m] = i
+            m += 1
+    n = np.uint64(out.size)
+    for q in range(m if m <= cap else out.size):
+        i = rejected[q] if m <= cap else q
+        if np.isnan(out[i]):
+            out[i] = _ziggurat_slow(key, tail_key, n, i, _splitmix(key, np.uint64(i)),
+                                    k_table, w_table, f_table, r)
