@@ -62,10 +62,10 @@ import numpy as np
 import usb.backend
 import usb.core
 
+from ...sim.noise import FastNormal
 from .. import mlx75027 as mlx
 from .. import usb_protocol as proto
 from ..errors import LimitError
-from ...sim.noise import FastNormal
 from ..usb_protocol import BridgeError, Flag, Request
 from .simworld import get_world
 
