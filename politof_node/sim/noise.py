@@ -13,10 +13,11 @@ the sign, bits 9-31 the abscissa; ~99 % are accepted at once. The rest: the laye
 test (bits 40-63 of the word are its uniform), or in the base layer the tail beyond r = 3.654
 (uniforms from the key ``key ^ TAIL_KEY``, tried until a tail sample comes, :func:`_tail`);
 a sample that the wedge test rejects tries word ``a n + i`` at attempt ``a``.
-``kernels.normals`` does this sample by sample in one loop, :func:`_first_pass` and
-:func:`_settle` the same integer and float steps with numpy, so a frame's noise has the same
-bits with and without numba (up to the last bit of ``exp``/``log`` in a wedge or tail
-decision: libm's and numpy's may differ there, a chance below 1e-6 per frame).
+``kernels.normals`` does the first words in one tight loop and the rejected samples one by
+one after it, :func:`_first_pass` and :func:`_settle` the same integer and float steps with
+numpy, so a frame's noise has the same bits with and without numba (up to the last bit of
+``exp``/``log`` in a wedge or tail decision, where libm's and numpy's may differ: by estimate
+a chance below 1e-6 per frame).
 """
 from __future__ import annotations
 
