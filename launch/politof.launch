@@ -19,6 +19,8 @@
 
   Hardware:   roslaunch politof_node politof.launch sim:=false
                   stage_url:=serial://55000123 sensor_url:=usb://...
+              with the udev rules (sudo bash tools/install_udev.sh):
+                  hw_stage_url:=serial:///dev/politof_stage hw_sensor_url:=usb://1209:0001/SERIAL
   Emulated:   roslaunch politof_node politof.launch            (sim:=true is the default)
 -->
 <launch>
@@ -37,8 +39,8 @@
        rendered at that size) -->
   <arg name="binning" default="1"/>
   <arg name="time_scale" default="20"/>
-  <!-- hardware URLs (sim:=false): the K10CR1 by USB serial number (or serial:///dev/ttyUSB0),
-       the sensor's USB bridge -->
+  <!-- hardware URLs (sim:=false): the K10CR1 by USB serial number (or a path:
+       serial:///dev/politof_stage with udev/99-politof.rules), the sensor's USB bridge -->
   <arg name="hw_stage_url" default="serial://55000123"/>
   <arg name="hw_sensor_url" default="usb://"/>
   <!-- explicit device URLs; empty = chosen by `sim` from the args above -->
@@ -79,8 +81,14 @@
   <arg name="allow_register_writes" default="false"/>
   <!-- processing: publish plain cross depth before the first parallel frame -->
   <arg name="publish_without_state" default="false"/>
-  <!-- restart a node that dies (the driver survives unplugs without this) -->
-  <arg name="respawn" default="false"/>
+  <!-- crash recovery: restart the processing node and the cloud filter when they die (a
+       crash, kill -9), after respawn_delay [s]; default true on hardware, false on the
+       emulated hardware.  The driver survives unplugs without this and is restarted only
+       with respawn_driver:=true (a driver that died is a fault to look at; a restarted one
+       homes the stage again, home_on_start) -->
+  <arg name="respawn" default="$(eval not arg('sim'))"/>
+  <arg name="respawn_driver" default="false"/>
+  <arg name="respawn_delay" default="1.0"/>
 
   <arg name="sim_stage_url"
        value="sim://stage?world=$(arg ns)&amp;time_scale=$(arg time_scale)"/>
@@ -95,7 +103,8 @@
 
   <group ns="$(arg ns)">
     <node if="$(arg driver)" pkg="politof_node" type="driver_node" name="driver"
-          output="screen" respawn="$(arg respawn)" required="false">
+          output="screen" respawn="$(arg respawn_driver)"
+          respawn_delay="$(arg respawn_delay)" required="false">
       <rosparam command="load" file="$(arg driver_config)"/>
       <param name="stage_url" value="$(arg _stage_url)"/>
       <param name="sensor_url" value="$(arg _sensor_url)"/>
@@ -112,8 +121,11 @@
       <param name="allow_register_writes" value="$(arg allow_register_writes)"/>
     </node>
 
+    <!-- clear_params: a new launch starts from these values, not from those tuned live
+         (dynamic_reconfigure) in an earlier one; a respawn keeps the tuned ones -->
     <node if="$(arg processing_node)" pkg="politof_node" type="processing_node"
-          name="processing" output="screen" respawn="$(arg respawn)">
+          name="processing" output="screen" respawn="$(arg respawn)"
+          respawn_delay="$(arg respawn_delay)" clear_params="true">
       <rosparam command="load" file="$(arg processing_node_config)"/>
       <param name="method" value="$(arg method)"/>
       <param name="calibration_file" value="$(arg calibration)"/>
@@ -123,7 +135,7 @@
 
     <!-- cloud_node reads depth/points and writes points_filtered (both relative) -->
     <node if="$(arg cloud)" pkg="politof_node" type="cloud_node" name="cloud"
-          output="screen" respawn="$(arg respawn)">
+          output="screen" respawn="$(arg respawn)" respawn_delay="$(arg respawn_delay)">
       <param name="voxel_size_m" value="$(arg voxel_size_m)"/>
       <param name="normals" value="$(arg normals)"/>
     </node>

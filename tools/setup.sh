@@ -23,6 +23,7 @@ apt_packages=(
   python3-geometry-msgs python3-tf2-ros python3-diagnostic-msgs python3-diagnostic-updater
   python3-yaml libusb-1.0-0 libgl1 libgomp1 ros-diagnostic-msgs python3-rosservice
   python3-tf2-msgs ros-tf2-msgs python3-rosgraph python3-rosnode
+  python3-dynamic-reconfigure libdynamic-reconfigure-config-init-mutex-dev
   rviz xvfb xauth x11-apps imagemagick libvulkan1 mesa-vulkan-drivers
 )
 apt_key="$(printf '%s\n' "${apt_packages[@]}" | sha1sum | cut -c1-12)"
@@ -40,15 +41,17 @@ if [ ! -f "$stamp_dir/apt-$apt_key" ] || ! command -v roscore >/dev/null; then
   touch "$stamp_dir/apt-$apt_key"
 fi
 
+# requirements.txt, then requirements-test.txt (third-party clients the tests run against)
 req="$here/requirements.txt"
-req_key="$(sha1sum "$req" | cut -c1-12)"
+req_test="$here/requirements-test.txt"
+req_key="$(cat "$req" "$req_test" | sha1sum | cut -c1-12)"
 if [ ! -x "$venv/bin/python" ] || [ ! -f "$stamp_dir/pip-$req_key" ]; then
   if [ ! -x "$venv/bin/python" ]; then
     log "venv: creating $venv from Debian's /usr/bin/python3"
     /usr/bin/python3 -m venv --system-site-packages "$venv"
   fi
-  log "pip: installing requirements.txt"
-  "$venv/bin/python" -m pip install -q --disable-pip-version-check -r "$req"
+  log "pip: installing requirements.txt and requirements-test.txt"
+  "$venv/bin/python" -m pip install -q --disable-pip-version-check -r "$req" -r "$req_test"
   touch "$stamp_dir/pip-$req_key"
 fi
 
@@ -64,8 +67,9 @@ sys.exit(main())
 WRAP
 chmod +x "$venv/bin/politof"
 
-# catkin workspace: rebuilt when package metadata, messages, services or scripts change.
-build_key="$(cd "$here" && find package.xml CMakeLists.txt setup.py msg srv scripts -type f \
+# catkin workspace: rebuilt when package metadata, messages, services, the dynamic_reconfigure
+# cfg/ or scripts change.
+build_key="$(cd "$here" && find package.xml CMakeLists.txt setup.py msg srv cfg scripts -type f \
   2>/dev/null | sort | xargs cat | sha1sum | cut -c1-12)"
 if [ ! -f "$ws/devel/setup.bash" ] || [ ! -f "$stamp_dir/catkin-$build_key" ]; then
   log "catkin: building workspace $ws"
