@@ -17,7 +17,7 @@ from typing import Dict, List, Optional, Sequence
 import numpy as np
 import yaml
 
-from ..capture import Capture, angle_kind
+from ..capture import Capture
 from ..config import (DEFAULT_CALIBRATION, Calibration, ConfigError, from_dict, load_calibration,
                       replace_file)
 from ..phasor import phasor_parts, polarizer_pair
@@ -127,15 +127,6 @@ def summed_phasor(cap: Capture, calib: Calibration):
 def pair_frames(cap: Capture, calib: Calibration):
     """Parallel and cross frames of a capture (measured or fitted, METHOD.md section 7)."""
     return polarizer_pair(single_frequency(cap), calib)
-
-
-def cross_index(cap: Capture) -> int:
-    """Index of the cross (90 deg) frame, else of the frame nearest to it."""
-    kinds = [angle_kind(a) for a in cap.angles_deg]
-    if "cross" in kinds:
-        return kinds.index("cross")
-    d = np.abs(((np.asarray(cap.angles_deg) - 90.0) + 90.0) % 180.0 - 90.0)
-    return int(np.argmin(d))
 
 
 def target_distances(procedure: str, caps: Sequence[Capture], distances=None) -> np.ndarray:

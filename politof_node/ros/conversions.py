@@ -17,7 +17,6 @@ pixel-centre rule when the sensor runs binned or cropped to a smaller size.
 from __future__ import annotations
 
 import io
-import math
 import struct
 import sys
 from pathlib import Path
@@ -297,12 +296,3 @@ def quaternion_matrix(q) -> np.ndarray:
     return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
                      [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
                      [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
-
-
-def finite_or_nan(x) -> float:
-    """``float(x)``, NaN for None or anything not convertible (for message fields)."""
-    try:
-        v = float(x)
-    except (TypeError, ValueError):
-        return math.nan
-    return v
