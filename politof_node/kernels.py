@@ -87,17 +87,27 @@ def interleave_cloud(depth, x_over_z, y_over_z, intensity, out):
 # (``sim/world.py``, ``sim/sensor.py``, ``devices/usb_protocol.py`` hold the numpy reference)
 # --------------------------------------------------------------------------------------------
 @njit(**_JIT)
-def phase_means(s, zr, zi, cos_k, sin_k, t, out):
-    """Mean electrons of P phase frames ``out`` (P, H, W): ``(zr cos_k + zi sin_k + s) t``,
-    the float32 steps of ``World.render_phase_frames`` in its order."""
+def phase_means_at_angle(base, s_pol, s_unpol, zr_pol, zi_pol, zr_unpol, zi_unpol, tp, tu,
+                         cos_k, sin_k, t, out):
+    """Mean electrons of P phase frames ``out`` (P, H, W): ``(zr cos_k + zi sin_k + s) t``
+    (the float32 steps of ``World.phase_means``' numpy loop in its order) of the light behind
+    the detector polarizer, combined per pixel from the angle-independent parts of
+    ``World.angle_parts``: ``s = base + tp s_pol + tu s_unpol``, ``z = tp z_pol + tu
+    z_unpol`` (``ExpectedPhasors.at_angle``'s float32 steps), so that any polarizer angle
+    costs one pass."""
     P, H, W = out.shape
-    for k in range(P):
-        c, sn = cos_k[k], sin_k[k]
-        for i in range(H):
-            for j in range(W):
-                m = zr[i, j] * c
-                m = m + zi[i, j] * sn
-                m = m + s[i, j]
+    for i in range(H):
+        for j in range(W):
+            s = base[i, j] + tp * s_pol[i, j]
+            s = s + tu * s_unpol[i, j]
+            zr = tp * zr_pol[i, j]
+            zr = zr + tu * zr_unpol[i, j]
+            zi = tp * zi_pol[i, j]
+            zi = zi + tu * zi_unpol[i, j]
+            for k in range(P):
+                m = zr * cos_k[k]
+                m = m + zi * sin_k[k]
+                m = m + s
                 out[k, i, j] = m * t
 
 
@@ -149,3 +159,76 @@ def decode_raw12(data, out):
         b2 = np.uint16(data[3 * p + 2])
         out[2 * p] = (b0 << 4) | (b2 & 0x0F)
         out[2 * p + 1] = (b1 << 4) | (b2 >> 4)
+
+
+@njit(**_JIT)
+def _splitmix(key, c):
+    """SplitMix64's word ``c`` (uint64) of stream ``key`` (``sim.noise.splitmix``)."""
+    z = key + (c + np.uint64(1)) * np.uint64(0x9E3779B97F4A7C15)
+    z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+    z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+    return z ^ (z >> np.uint64(31))
+
+
+@njit(**_JIT)
+def _ziggurat_slow(key, tail_key, n, i, z, k_table, w_table, f_table, r):
+    """Sample ``i`` whose first word ``z`` its layer did not accept at once: the wedge test
+    or the tail, then the next attempt's word (``sim.noise._settle``'s steps, one sample)."""
+    one = np.uint64(1)
+    attempt = np.uint64(0)
+    while True:
+        c = attempt * n + np.uint64(i)
+        if attempt > 0:
+            z = _splitmix(key, c)
+        idx = z & np.uint64(0xFF)
+        j = np.uint32((z >> np.uint64(9)) & np.uint64(0x7FFFFF))
+        x = np.float32(j) * w_table[idx]
+        neg = (z >> np.uint64(8)) & one
+        if j < k_table[idx]:
+            return -x if neg else x
+        if idx == 0:                                   # the tail (sim.noise._tail)
+            t = np.uint64(0)
+            while True:
+                base = np.uint64(2) * c + t * np.uint64(1 << 40)
+                u1 = np.float64(_splitmix(tail_key, base) >> np.uint64(11)) + 1.0
+                u2 = np.float64(_splitmix(tail_key, base + one) >> np.uint64(11)) + 1.0
+                xt = -np.log(u1 * 2.0 ** -53) / r
+                yt = -np.log(u2 * 2.0 ** -53)
+                if yt + yt > xt * xt:
+                    x = np.float32(r + xt)
+                    return -x if neg else x
+                t += one
+        u = np.float64(z >> np.uint64(40)) * 2.0 ** -24
+        xw = np.float64(x)
+        if f_table[idx] + u * (f_table[idx - 1] - f_table[idx]) < np.exp(-0.5 * xw * xw):
+            return -x if neg else x
+        attempt += one
+
+
+@njit(**_JIT)
+def normals(key, tail_key, k_table, w_table, f_table, r, out):
+    """Standard normal float32 samples ``out`` (flat) of ``sim.noise``'s stream ``key``:
+    sample ``i`` from SplitMix64 word ``i`` where its abscissa lies inside its layer (``j <
+    k_table[layer]``: ``+-j w_table[layer]``, no branch but the rare rejection: the sign is
+    a table lookup); the others (NaN until then) afterwards by :func:`_ziggurat_slow`."""
+    one = np.uint64(1)
+    sign = np.array([1.0, -1.0], np.float32)
+    cap = out.size // 16 + 64                      # ~1.2 % are rejected
+    rejected = np.empty(cap, np.intp)
+    m = 0
+    for i in range(out.size):
+        z = _splitmix(key, np.uint64(i))
+        idx = z & np.uint64(0xFF)
+        j = np.uint32((z >> np.uint64(9)) & np.uint64(0x7FFFFF))
+        out[i] = np.float32(j) * w_table[idx] * sign[(z >> np.uint64(8)) & one]
+        if j >= k_table[idx]:
+            out[i] = np.float32(np.nan)
+            if m < cap:
+                rejected[m] = i
+            m += 1
+    n = np.uint64(out.size)
+    for q in range(m if m <= cap else out.size):
+        i = rejected[q] if m <= cap else q
+        if np.isnan(out[i]):
+            out[i] = _ziggurat_slow(key, tail_key, n, i, _splitmix(key, np.uint64(i)),
+                                    k_table, w_table, f_table, r)

@@ -28,7 +28,11 @@ talks to it through pyusb exactly as to real hardware. Behind the descriptors:
   emulated stage, the programmed frequency, reference shifts (MODREF applied) and
   integration time, and illumination off (ambient) when the bridge's illumination is off or
   the phase's STATIC_LED holds the LED low. Raw B is tap A half a cycle later
-  (``theta + pi``); A+B and A-B combine the two.
+  (``theta + pi``); A+B and A-B combine the two. The world caches the noise-free means of
+  every (angle, frequency, shifts, integration time, illumination) it renders
+  (``World.phase_means``), so a frame costs its noise (``sim.noise.FastNormal``, seeded by
+  ``seed``), digitizing and RAW12 packing (docs/SIMULATOR.md, "The emulated sensor's
+  caches").
 
 Time: frames become available when the device clock passes the end of their read-out (plus
 the USB transfer at ``usb_rate_bytes_per_s``); durations run ``time_scale`` times as fast
@@ -58,6 +62,7 @@ import numpy as np
 import usb.backend
 import usb.core
 
+from ...sim.noise import FastNormal
 from .. import mlx75027 as mlx
 from .. import usb_protocol as proto
 from ..errors import LimitError
@@ -186,7 +191,7 @@ class BridgeModel:
         self.ambient_temp_c = float(ambient_temp_c)
         self.self_heating_c = float(self_heating_c)
         self.usb_rate = float(usb_rate_bytes_per_s)
-        self._rng = np.random.default_rng(seed)
+        self._noise = FastNormal(seed)
         self._jitter_rng = np.random.default_rng(seed + 1)
         # fault injection (counters)
         self.timeouts_pending = 0
@@ -579,7 +584,7 @@ class BridgeModel:
             shifts = shifts + [s + math.pi for s in shifts]
         stack = self.world.world.render_phase_frames(
             first.angle_deg, first.fmod_hz, np.asarray(shifts), first.tint_s,
-            illumination=first.illuminated, rng=self._rng)
+            illumination=first.illuminated, rng=self._noise)
         n = len(items)
         for k, it in enumerate(items):
             a = self._to_output(stack[k], it.regs)
@@ -608,14 +613,17 @@ class BridgeModel:
                 raise RuntimeError(f"emulator: rendered {values.shape}, header {h.height}x"
                                    f"{h.width}")
             payload = proto.encode_raw12(values, h.output_mode)
-        data = bytearray(proto.build_frame(h, payload))
-        if it.corrupt == "payload":
-            data[proto.HEADER_SIZE + len(payload) // 2] ^= 0x5A   # after the CRC: a bad frame
-        elif it.corrupt == "header":
-            data[20] ^= 0xFF
-        elif it.corrupt == "truncate":
-            del data[proto.HEADER_SIZE + len(payload) // 2:]
-        it.data = bytes(data)
+        data = proto.build_frame(h, payload)
+        if it.corrupt:
+            data = bytearray(data)
+            if it.corrupt == "payload":
+                data[proto.HEADER_SIZE + len(payload) // 2] ^= 0x5A   # after the CRC: bad
+            elif it.corrupt == "header":
+                data[20] ^= 0xFF
+            elif it.corrupt == "truncate":
+                del data[proto.HEADER_SIZE + len(payload) // 2:]
+            data = bytes(data)
+        it.data = data
 
     def _to_output(self, img: np.ndarray, regs: Dict[int, int]) -> np.ndarray:
         """World-resolution frame (Hw, Ww) -> this frame's pixels: the world covers the
@@ -712,7 +720,7 @@ class BridgeModel:
         while self.fifo and len(out) < max_bytes:
             it = self.fifo[0]
             n = min(max_bytes - len(out), len(it.data) - it.offset)
-            out += it.data[it.offset:it.offset + n]
+            out += memoryview(it.data)[it.offset:it.offset + n]
             it.offset += n
             if it.offset >= len(it.data):
                 self.fifo.popleft()
