@@ -38,7 +38,7 @@ from typing import Optional, Tuple
 
 import numpy as np
 
-from .diagnostics import OK, WARN, RateMeter, Window
+from .diagnostics import OK, WARN, RateMeter, Window, start_updater
 
 
 @dataclass
@@ -133,7 +133,7 @@ class CloudNode:
         self.updater.setHardwareID("politof cloud filter")
         self.updater.add("cloud filter", self._diag)
         threading.Thread(target=self._work, name="cloud", daemon=True).start()
-        threading.Thread(target=self._diag_loop, name="diagnostics", daemon=True).start()
+        start_updater(self.updater, self._stop)
         from .conversions import RECV_BUFF_SIZE
         self.sub = rospy.Subscriber("depth/points", PointCloud2,
                                     lambda m: self.slots.put("cloud", m), queue_size=2,
@@ -183,12 +183,6 @@ class CloudNode:
                                  f"{latest[1].stamp.to_sec():.6f}, frame {latest[1].frame_id})",
                                  n_points=n, path=str(p))
 
-    def _diag_loop(self) -> None:
-        while not self._stop.wait(0.25):
-            try:
-                self.updater.update()
-            except Exception:
-                pass
 
     def _diag(self, stat):
         r = self.rate.rate_hz()

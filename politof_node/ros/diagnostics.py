@@ -19,6 +19,22 @@ from ..counters import Counts  # noqa: F401
 OK, WARN, ERROR, STALE = 0, 1, 2, 3
 
 
+def start_updater(updater, stop: threading.Event, period_s: float = 0.25) -> threading.Thread:
+    """Call ``updater.update()`` (a ``diagnostic_updater.Updater``) every ``period_s`` [s] in a
+    daemon thread until ``stop`` is set. An update that raises is dropped: it happens when the
+    node publishes while rospy shuts its publishers down, and diagnostics must never take a
+    node down."""
+    def loop():
+        while not stop.wait(period_s):
+            try:
+                updater.update()
+            except Exception:  # publishing during shutdown
+                pass
+    t = threading.Thread(target=loop, name="diagnostics", daemon=True)
+    t.start()
+    return t
+
+
 class RateMeter:
     """Events per second over the last ``window_s`` seconds."""
 

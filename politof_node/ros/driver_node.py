@@ -88,7 +88,7 @@ from ..devices.mlx75027 import OutputMode
 from ..devices.registry import is_emulated
 from ..devices.rig import Acquisition, Devices, RigConfig, Shot
 from .conversions import OPTICAL_FROM_LINK_QUATERNION, camera_info_from_yaml
-from .diagnostics import ERROR, OK, WARN, RateMeter
+from .diagnostics import ERROR, OK, WARN, RateMeter, start_updater
 from .params import config_from_params
 from .taps import taps_msg
 
@@ -169,7 +169,7 @@ class DriverNode:
         self.updater.add("sensor", self._diag_sensor)
         self.updater.add("stage", self._diag_stage)
         self._stop = threading.Event()
-        threading.Thread(target=self._diag_loop, name="diagnostics", daemon=True).start()
+        start_updater(self.updater, self._stop)
         self.acq = Acquisition(cfg, self.dev, self._emit, rospy.loginfo).start()
         rospy.on_shutdown(self.shutdown)
 
@@ -351,12 +351,6 @@ class DriverNode:
         return SimFaultResponse(True, f"{req.device} {req.action}")
 
     # -- diagnostics ---------------------------------------------------------------------------
-    def _diag_loop(self) -> None:
-        while not self._stop.wait(0.25):
-            try:
-                self.updater.update()
-            except Exception:
-                pass
 
     def _expected_rate(self) -> float:
         if self.cfg.expected_rate_hz > 0:

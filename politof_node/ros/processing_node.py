@@ -117,7 +117,7 @@ import yaml
 from ..config import (ConfigError, from_dict, load_calibration, load_settings, to_dict)
 from ..config import Calibration, Settings
 from ..units import sigma_per_m_from_per_rad
-from .diagnostics import OK, WARN, Counts, GcPauses, RateMeter, Window
+from .diagnostics import OK, WARN, Counts, GcPauses, RateMeter, Window, start_updater
 from ..stream import CrossOutput, ProcessingCore, StateOutput
 
 
@@ -236,9 +236,7 @@ class ProcessingNode:
         self._worker.start()
         if cfg.publish_thread:
             threading.Thread(target=self._publish_loop, name="publishing", daemon=True).start()
-        self._diag_thread = threading.Thread(target=self._diag_loop, name="diagnostics",
-                                             daemon=True)
-        self._diag_thread.start()
+        self._diag_thread = start_updater(self.updater, self._stop)
         from .conversions import RECV_BUFF_SIZE
         self.sub = rospy.Subscriber("taps", PolarTaps, self._on_taps,
                                     queue_size=cfg.queue_size, buff_size=RECV_BUFF_SIZE,
@@ -490,12 +488,6 @@ class ProcessingNode:
         return c[1], c[2]
 
     # -- diagnostics -----------------------------------------------------------------------
-    def _diag_loop(self) -> None:
-        while not self._stop.wait(0.25):
-            try:
-                self.updater.update()
-            except Exception:  # publishing during shutdown
-                pass
 
     def _diag_processing(self, stat):
         c = self.cfg
