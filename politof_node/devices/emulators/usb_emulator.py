@@ -948,7 +948,8 @@ class EmulatedBackend(usb.backend.IBackend):
         """Damage the next ``n`` phase frames: ``payload`` (bad CRC), ``header`` (bad header
         CRC) or ``truncate`` (second half of the frame lost)."""
         if where not in ("payload", "header", "truncate"):
-            raise ValueError(f"inject_corrupt: where must be payload, header or truncate")
+            raise ValueError("inject_corrupt: where must be payload, header or truncate, "
+                             f"got {where!r}")
         with self._lock:
             self.board.corrupt_pending += [where] * int(n)
 
