@@ -34,6 +34,9 @@ def test_a_valid_change_gives_new_settings_and_keeps_the_rest():
     ({"min_amplitude_dn": -1.0}, "min_amplitude_dn"),
     ({"min_amplitude_dn": float("nan")}, "min_amplitude_dn"),
     ({"method": "  "}, "method"),
+    ({"min_confidence": 1.5}, "min_confidence"),
+    ({"min_confidence": -0.1}, "min_confidence"),
+    ({"min_confidence": float("nan")}, "min_confidence"),
 ])
 def test_bad_changes_are_refused_by_name(request_, word):
     with pytest.raises(ConfigError, match=word):
