@@ -65,6 +65,19 @@ class RosMaster:
             _end_group(self.proc)
         self.proc = None
 
+    def node_pid(self, name: str) -> Optional[int]:
+        """The pid of the node registered as ``name`` (None: not registered, or not
+        answering: a node that was just killed or is still starting)."""
+        import xmlrpc.client
+        api = xmlrpc.client.ServerProxy(self.env["ROS_MASTER_URI"])
+        code, _, uri = api.lookupNode("/probe", name)
+        if code != 1:
+            return None
+        try:
+            return xmlrpc.client.ServerProxy(uri).getPid("/probe")[2]
+        except OSError:
+            return None
+
     def __enter__(self):
         return self.start()
 

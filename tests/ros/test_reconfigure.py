@@ -5,7 +5,6 @@ can be switched; a confidence threshold drops the low-confidence pixels; a respa
 import os
 import signal
 import time
-import xmlrpc.client
 
 import numpy as np
 import pytest
@@ -149,29 +148,18 @@ def test_min_confidence_drops_the_low_confidence_pixels_live(system):
         conf.close()
 
 
-def _pid(master, name):
-    api = xmlrpc.client.ServerProxy(master.env["ROS_MASTER_URI"])
-    code, _, uri = api.lookupNode("/probe", name)
-    if code != 1:
-        return None
-    try:
-        return xmlrpc.client.ServerProxy(uri).getPid("/probe")[2]
-    except OSError:
-        return None
-
-
 def test_a_respawned_node_keeps_the_tuned_values(system):
     from dynamic_reconfigure.client import Client
     master, depth = system["master"], system["depth"]
     limit = float(np.nanpercentile(image_array(depth.msgs[-1]), 50))
     cfg = system["client"].update_configuration({"max_depth_m": limit})
     assert cfg["max_depth_m"] == pytest.approx(limit) and cfg["method"] == "cross"
-    old = _pid(master, NODE)
+    old = master.node_pid(NODE)
     os.kill(old, signal.SIGKILL)
     deadline = time.monotonic() + 60
-    while time.monotonic() < deadline and _pid(master, NODE) in (None, old):
+    while time.monotonic() < deadline and master.node_pid(NODE) in (None, old):
         time.sleep(0.5)
-    assert _pid(master, NODE) not in (None, old), system["launch"].output()[-3000:]
+    assert master.node_pid(NODE) not in (None, old), system["launch"].output()[-3000:]
     t = time.monotonic()
     cfg = Client(NODE, timeout=30).get_configuration(timeout=10)
     assert cfg["max_depth_m"] == pytest.approx(limit) and cfg["method"] == "cross"

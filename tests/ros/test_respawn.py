@@ -4,7 +4,6 @@ from new processes (bounded waits)."""
 import os
 import signal
 import time
-import xmlrpc.client
 
 import pytest
 from sensor_msgs.msg import Image, PointCloud2
@@ -14,22 +13,10 @@ from politof_node.ros.harness import Collector, Launch
 NS = "respawn"
 
 
-def _node_pid(master, name):
-    """pid of the node registered as ``name`` (None: not registered or not answering)."""
-    api = xmlrpc.client.ServerProxy(master.env["ROS_MASTER_URI"])
-    code, _, uri = api.lookupNode("/probe", name)
-    if code != 1:
-        return None
-    try:
-        return xmlrpc.client.ServerProxy(uri).getPid("/probe")[2]
-    except OSError:
-        return None
-
-
 def _wait_new_pid(master, name, old, timeout):
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
-        pid = _node_pid(master, name)
+        pid = master.node_pid(name)
         if pid is not None and pid != old:
             return pid
         time.sleep(0.5)
@@ -53,7 +40,7 @@ def system(master):
 
 def test_killed_processing_and_cloud_nodes_come_back(system):
     master, depth, clouds = system["master"], system["depth"], system["clouds"]
-    pids = {n: _node_pid(master, f"/{NS}/{n}") for n in ("processing", "cloud", "driver")}
+    pids = {n: master.node_pid(f"/{NS}/{n}") for n in ("processing", "cloud", "driver")}
     assert all(pids.values()), pids
     for n in ("processing", "cloud"):
         os.kill(pids[n], signal.SIGKILL)
@@ -68,5 +55,5 @@ def test_killed_processing_and_cloud_nodes_come_back(system):
     assert depth.wait_for(after_kill(depth), 120) is not None, \
         f"depth did not resume:\n{system['launch'].output()[-3000:]}"
     assert clouds.wait_for(after_kill(clouds), 60) is not None, "filtered clouds did not resume"
-    assert _node_pid(master, f"/{NS}/driver") == pids["driver"]       # left alone
+    assert master.node_pid(f"/{NS}/driver") == pids["driver"]       # left alone
     assert system["launch"].alive()
