@@ -14,7 +14,7 @@ import numpy as np
 from ..kernels import ENABLED, JIT_OPTIONS as _JIT, njit
 
 __all__ = ["ENABLED", "amplitude_root", "confidence", "depth_and_flags", "root_weights",
-           "signed_root", "subtract_backscatter", "unwrap_to_path"]
+           "signed_root", "subtract_backscatter", "unwrap_ml", "unwrap_to_path"]
 
 
 @njit(**_JIT)
@@ -169,3 +169,72 @@ def root_weights(A, ok, disc, c, R, s, saturated, c0, c1, w):
             good = ok[i, j] and not saturated[i, j]
             ok[i, j] = good
             w[i, j] = (disc[i, j] / nv) * (one if good else zero)
+
+
+@njit(**_JIT)
+def unwrap_ml(phase, sd, lam, ref, n_lo, n_hi, L_lo, L_hi, tol, min_margin, max_chi2,
+              path, chi2, margin, conf, ambiguous, wraps):
+    """:func:`politof_node.estimator.unwrap._unwrap_numpy` pixel by pixel: the maximum
+    likelihood wrap hypothesis over the frequency set, its path, chi2, margin to the
+    runner-up, confidence and the ambiguity test (float32, the same operations)."""
+    F, H, W = phase.shape
+    two_pi = np.float32(2 * np.pi)
+    half = np.float32(0.5)
+    one = np.float32(1.0)
+    big = np.float32(np.inf)
+    frac = np.empty(F, np.float32)
+    w = np.empty(F, np.float32)
+    Lk = np.empty(F, np.float32)
+    for i in range(H):
+        for j in range(W):
+            usable = True
+            wsum = np.float32(0.0)
+            for k in range(F):
+                p = phase[k, i, j]
+                fr = np.float32(np.mod(p, two_pi)) / two_pi
+                frac[k] = fr
+                x = one / (sd[k, i, j] * (lam[k] / two_pi))
+                wk = x * x
+                if not (np.isfinite(wk) and wk > 0):
+                    usable = False
+                    wk = one
+                w[k] = wk
+                wsum += wk
+            best = big
+            second = big
+            best_L = np.float32(np.nan)
+            best_n = -1
+            for n in range(n_lo, n_hi + 1):
+                L_ref = (frac[ref] + np.float32(n)) * lam[ref]
+                acc = np.float32(0.0)
+                for k in range(F):
+                    if k == ref:
+                        Lk[k] = L_ref
+                    else:
+                        nk = np.floor(L_ref / lam[k] - frac[k] + half)
+                        Lk[k] = (frac[k] + nk) * lam[k]
+                    acc += w[k] * Lk[k]
+                L_hat = acc / wsum
+                c2 = np.float32(0.0)
+                for k in range(F):
+                    d = Lk[k] - L_hat
+                    c2 += w[k] * (d * d)
+                if not (L_hat >= L_lo - tol and L_hat <= L_hi + tol):
+                    c2 = big
+                if c2 < best:
+                    second = best
+                    best = c2
+                    best_L = L_hat
+                    best_n = n
+                elif c2 < second:
+                    second = c2
+            m = second - best
+            ok = (usable and np.isfinite(best) and best <= max_chi2 and m >= min_margin
+                  and best_L >= L_lo and best_L <= L_hi)
+            path[i, j] = best_L if ok else np.float32(np.nan)
+            chi2[i, j] = best if usable else big
+            mm = m if usable else np.float32(0.0)
+            margin[i, j] = mm
+            conf[i, j] = one / (one + np.exp(-half * mm)) if ok else np.float32(0.0)
+            ambiguous[i, j] = usable and not ok
+            wraps[i, j] = best_n if ok else -1
