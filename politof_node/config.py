@@ -91,6 +91,11 @@ class Calibration:
     #: held at its value at ``forward_delay_tau_max`` beyond it (empty: no correction)
     forward_delay_coeffs_m: list = field(default_factory=list)
     forward_delay_tau_max: float = 0.0
+    #: per modulation frequency [Hz] (keys as numbers or strings): k0 and phase offset
+    #: [rad] where they differ from ``k0`` and ``phase_offset_rad`` (which hold at every
+    #: frequency not listed); :meth:`at_frequency` applies them (docs/RANGE.md)
+    k0_by_fmod_hz: dict = field(default_factory=dict)
+    phase_offset_by_fmod_hz: dict = field(default_factory=dict)
 
     def __post_init__(self):
         if isinstance(self.fog_start, dict):
@@ -135,6 +140,37 @@ class Calibration:
         if not self.forward_delay_tau_max >= 0:
             raise ConfigError(f"forward_delay_tau_max: must be >= 0, got "
                               f"{self.forward_delay_tau_max}")
+        self.k0_by_fmod_hz = _by_frequency("k0_by_fmod_hz", self.k0_by_fmod_hz)
+        self.phase_offset_by_fmod_hz = _by_frequency("phase_offset_by_fmod_hz",
+                                                     self.phase_offset_by_fmod_hz)
+        for f, k in self.k0_by_fmod_hz.items():
+            if not 0 < k <= 1.5:
+                raise ConfigError(f"k0_by_fmod_hz: k0 must be in (0, 1.5], got {k} at {f} Hz")
+
+    def at_frequency(self, fmod_hz: float) -> "Calibration":
+        """The calibration at ``fmod_hz`` [Hz]: ``k0`` and ``phase_offset_rad`` from the
+        per-frequency tables where they list it (within 1 Hz), else as they are; itself
+        when nothing changes."""
+        changes = {}
+        for table, name in ((self.k0_by_fmod_hz, "k0"),
+                            (self.phase_offset_by_fmod_hz, "phase_offset_rad")):
+            for f, v in table.items():
+                if abs(float(f) - float(fmod_hz)) <= 1.0 and v != getattr(self, name):
+                    changes[name] = v
+        return dataclasses.replace(self, **changes) if changes else self
+
+
+def _by_frequency(name: str, table) -> dict:
+    """A per-frequency table as {frequency [Hz] (float, > 0): finite float}."""
+    if not isinstance(table, dict):
+        raise ConfigError(f"{name}: expected a mapping frequency [Hz] -> value, got {table!r}")
+    out = {}
+    for f, v in table.items():
+        hz = _number(f"{name} key", f)
+        if not hz > 0:
+            raise ConfigError(f"{name}: frequencies must be > 0 Hz, got {f!r}")
+        out[hz] = _number(name, v)
+    return out
 
 
 def _number(name: str, v) -> float:
@@ -184,6 +220,14 @@ class Settings:
     min_confidence: float = 0.0
     #: options of the baselines (politof_node.methods.baselines.common.BaselineOptions), by name
     baselines: dict = field(default_factory=dict)
+    #: multi-frequency depth (docs/RANGE.md): the frequency set [Hz] a depth frame is made
+    #: of (a capture's or stream's frames at other frequencies are not used); the unwrap
+    #: decision thresholds (margin chi2_second - chi2_best, largest chi2 of the best
+    #: hypothesis); the share of the removed backscatter amplitude counted as phase noise
+    frequencies_hz: list = field(default_factory=lambda: [80e6, 60e6, 50e6])
+    unwrap_min_margin: float = 13.8
+    unwrap_max_chi2: float = 13.8
+    unwrap_backscatter_error: float = 0.05
 
     def __post_init__(self):
         if self.phase_model not in ("exact", "mean"):
@@ -213,6 +257,25 @@ class Settings:
             raise ConfigError(f"dehaze_A_inf: must be > 0 DN or null, got {self.dehaze_A_inf}")
         if not isinstance(self.baselines, dict):
             raise ConfigError(f"baselines: expected a mapping of options, got {self.baselines!r}")
+        self._check_frequencies()
+        for name in ("unwrap_min_margin", "unwrap_max_chi2", "unwrap_backscatter_error"):
+            setattr(self, name, _number(name, getattr(self, name)))
+            if getattr(self, name) < 0:
+                raise ConfigError(f"{name}: must be >= 0, got {getattr(self, name)}")
+
+    def _check_frequencies(self):
+        """``frequencies_hz``: 2-4 distinct frequencies in 4-100 MHz, whole MHz (the
+        MLX75027's steps), as floats."""
+        f = self.frequencies_hz
+        if not isinstance(f, (list, tuple)):
+            raise ConfigError(f"frequencies_hz: expected a list of frequencies [Hz], got {f!r}")
+        f = [_number("frequencies_hz", x) for x in f]
+        if not 2 <= len(f) <= 4 or len(set(f)) != len(f):
+            raise ConfigError(f"frequencies_hz: need 2-4 distinct frequencies, got {f}")
+        for x in f:
+            if not 4e6 <= x <= 100e6 or abs(x / 1e6 - round(x / 1e6)) > 1e-9:
+                raise ConfigError(f"frequencies_hz: {x:g} Hz is not a whole MHz in 4-100 MHz")
+        self.frequencies_hz = f
 
 
 def paper_settings(**overrides) -> Settings:

@@ -26,6 +26,10 @@ def caps():
             for s in (1, 2)]
 
 
+#: the methods that work on every frequency of a capture
+MULTI_FREQUENCY = ("muraji2019", "range", "cross-mf")
+
+
 def same(a, b):
     for k in OUTPUTS:
         x, y = getattr(a, k), getattr(b, k)
@@ -39,7 +43,7 @@ def test_two_steps_give_what_running_the_method_gives(caps, name):
     cal, st = load_calibration(), load_settings()
     m = get_method(name)
     assert isinstance(m, Method) and m.name == name
-    assert m.needs_state == (name == "polarimetric" or name.startswith("robust"))
+    assert m.needs_state == (name in ("polarimetric", "range") or name.startswith("robust"))
     assert (m.robust_options(cal) is not None) == name.startswith("robust")
     ctx = make_context(caps[0], cal, st)
     state = m.estimate(ctx)
@@ -47,7 +51,7 @@ def test_two_steps_give_what_running_the_method_gives(caps, name):
     out = m.descatter(ctx, state)
     same(out, run_method(name, caps[0], cal, st))
     assert np.isfinite(out.depth).any()
-    if name != "muraji2019":                      # the one method that needs every frequency
+    if name not in MULTI_FREQUENCY:                # the methods that need every frequency
         same(m.descatter(dataclasses.replace(ctx, capture=None), state), out)
     # the state of one pair serves another frame: the same as handing it in the context
     other = make_context(caps[1], cal, st)

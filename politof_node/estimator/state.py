@@ -3,10 +3,13 @@ constant it was computed with (the descatterer takes them from the state, not fr
 so a published state says exactly what was used)."""
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from typing import Optional
 
 import numpy as np
+
+from ..units import metres_per_radian
 
 
 @dataclass
@@ -40,6 +43,25 @@ class ScatteringState:
     @property
     def valid(self) -> bool:
         return bool(np.isfinite(self.sigma) and self.sigma > 0)
+
+    @property
+    def sigma_per_m(self) -> float:
+        """sigma [1/m of round-trip path]: the medium's decay, the same at every frequency."""
+        return float(self.sigma / metres_per_radian(self.fmod_hz))
+
+    def at_frequency(self, fmod_hz: float, k0: Optional[float] = None) -> "ScatteringState":
+        """The same medium seen at ``fmod_hz`` [Hz]: sigma and sigma_i per radian of that
+        frequency's path phase (the decay per metre of path, alpha and the DoP law are
+        properties of the medium, not of the modulation), ``k0`` the amplitude/offset ratio
+        at that frequency (None: this state's). Itself at its own frequency and k0."""
+        if float(fmod_hz) == self.fmod_hz and (k0 is None or k0 == self.k0):
+            return self
+        scale = metres_per_radian(fmod_hz) / metres_per_radian(self.fmod_hz)
+        smap = None if self.sigma_map is None else (self.sigma_map * scale).astype(
+            self.sigma_map.dtype)
+        return dataclasses.replace(self, sigma=self.sigma * scale,
+                                   sigma_i=self.sigma_i * scale, fmod_hz=float(fmod_hz),
+                                   k0=self.k0 if k0 is None else float(k0), sigma_map=smap)
 
     def scalars(self) -> dict:
         """The state without its image (what the scattering-state message carries)."""

@@ -49,7 +49,10 @@ class MethodContext:
     the processing node: only multi-frequency methods need it), the ``pair`` of phasor frames
     at one frequency (``pair.parallel`` may be None), ``geometry``, ``calib``, ``settings``;
     ``state`` a cached scattering state to use instead of estimating one from the pair;
-    ``stamp`` [s] of the pair, recorded in an estimated state."""
+    ``stamp`` [s] of the pair, recorded in an estimated state; ``frequency_pairs`` and
+    ``frequency_geometries`` (frequency [Hz] -> pair, geometry) the frames of a
+    multi-frequency depth frame when they come one at a time (None: from ``capture``, if
+    multi-frequency methods are run)."""
 
     capture: Optional[Capture]
     pair: PolarizerPair
@@ -58,6 +61,8 @@ class MethodContext:
     settings: Settings
     state: Optional[ScatteringState] = None
     stamp: Optional[float] = None
+    frequency_pairs: Optional[Dict[float, PolarizerPair]] = None
+    frequency_geometries: Optional[Dict[float, Geometry]] = None
 
     def parallel(self, method: str) -> Frame:
         """The parallel frame, or :class:`NeedsParallelFrame` naming ``method``."""

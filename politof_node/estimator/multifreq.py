@@ -1,0 +1,232 @@
+"""Depth beyond one phase cycle: descattering at every frequency of a set, then unwrapping
+(docs/RANGE.md).
+
+One scattering state serves every frequency: its decay rate per metre of path, alpha and
+the DoP law belong to the medium (:meth:`~.state.ScatteringState.at_frequency` re-expresses
+it per radian of each frequency's path phase, with that frequency's k0 from the
+calibration). :class:`MultiFrequencyDescatterer` holds one :class:`~.descatter.Descatterer`
+per frequency (so whatever that descatterer removes, backscatter and any later step, is
+removed at each frequency), then unwraps the descattered target phases with their noise
+(:mod:`.unwrap`):
+
+1. each frequency's cross frame is descattered with the state at that frequency, its
+   integrals running to the calibration's ``fog_end`` (None: to infinity, an open scene);
+2. the target phases are unwrapped over the set: path, unwrap confidence, ambiguity;
+3. with ``truncate`` (default: when ``fog_end`` is None), every frequency is descattered
+   once more with its integrals ending at the unwrapped surface (light scattered beyond a
+   surface never returns: eq. (16)'s psi and R for integrals on [phi0, phi_T], looked up in
+   a table over (phi0, phi_end) built once per state), and unwrapped again.
+
+Noise of a descattered phase: ``sd = sqrt(var_c + (eta*A)^2) / |z_T|`` [rad] with ``var_c``
+the phasor component variance of the cross frame's tap noise (``sigma.component_variance``)
+and ``eta*A`` a share ``eta`` (``Settings.unwrap_backscatter_error``) of the removed
+backscatter amplitude A: what the model leaves of the backscatter is counted as noise, so a
+pixel whose phases it dominates is found ambiguous instead of unwrapped to the backscatter's
+path.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Dict, List, Optional
+
+import cv2
+import numpy as np
+
+from ..config import Calibration, Settings
+from ..geometry import Geometry
+from ..phasor import Frame
+from .descatter import DescatterResult, Descatterer
+from .flags import INVALID, PHASE_RANGE
+from .model import unpolarized_backscatter
+from .sigma import component_variance
+from .state import ScatteringState
+from .unwrap import UnwrapResult, unambiguous_path_m, unwrap
+
+#: flag of a pixel whose unwrapping was ambiguous (uses the bit of PHASE_RANGE: its depth is
+#: not known within the range; ``MultiFrequencyResult.ambiguous`` tells the two apart)
+AMBIGUOUS = PHASE_RANGE
+
+
+@dataclass
+class MultiFrequencyResult:
+    """Per-pixel outputs of one multi-frequency depth frame (all (H, W)).
+
+    ``depth`` float32 [m] along the optical axis, NaN invalid; ``path`` [m] the unwrapped
+    round-trip path; ``confidence`` float32 in [0, 1] (the highest frequency's descattering
+    confidence times the unwrap confidence; None when not asked for); ``amplitude`` |z_T| at
+    the highest frequency [DN]; ``flags`` uint8 (the frequencies' flags or'd, AMBIGUOUS where
+    the unwrapping was); ``ambiguous`` bool; ``unwrap`` the :class:`~.unwrap.UnwrapResult`;
+    ``per_frequency`` each frequency's :class:`~.descatter.DescatterResult` (last pass)."""
+
+    depth: np.ndarray
+    path: np.ndarray
+    confidence: Optional[np.ndarray]
+    amplitude: np.ndarray
+    flags: np.ndarray
+    ambiguous: np.ndarray
+    unwrap: UnwrapResult
+    per_frequency: Dict[float, DescatterResult]
+
+    @property
+    def ambiguous_fraction(self) -> float:
+        """Share of pixels whose unwrapping was ambiguous."""
+        return float(np.count_nonzero(self.ambiguous)) / self.ambiguous.size
+
+
+class _EndingDescatterer(Descatterer):
+    """A :class:`~.descatter.Descatterer` that can also remove backscatter whose integrals
+    end per pixel (at a surface): psi, R looked up in a table over (phi0, phi_end)."""
+
+    def set_state(self, state: Optional[ScatteringState]) -> None:
+        super().set_state(state)
+        self._tab = self._build_table(state) if self.active else None
+
+    def _build_table(self, state: ScatteringState):
+        """cos, sin of (psi - phi0) and R on a grid (rows phi0, columns phi_end) for
+        cv2.remap, and the row coordinate of every pixel's phi0."""
+        g = self.geometry
+        p0min, p0max = float(g.phi0.min()), float(g.phi0.max())
+        n0 = 9 if p0max - p0min > 1e-6 else 2
+        p0 = np.linspace(p0min, max(p0max, p0min + 1e-6), n0)
+        # ends from just past the fog start to the farthest path the frequency's
+        # unwrapping can give (beyond it the integrals are those to infinity, held)
+        pe_max = float(g.phase_from_depth(np.full(g.shape, g.max_depth_m)).max())
+        ne = 256
+        # log-spaced ends: psi and R change fastest just past phi0
+        pe = p0min + np.geomspace(1e-3, max(pe_max - p0min, 2e-3), ne)
+        P0, PE = np.meshgrid(p0, pe, indexing="ij")
+        PE = np.maximum(PE, P0 + 1e-3)
+        psi, R = unpolarized_backscatter(state.sigma, state.alpha, P0,
+                                         self.settings.phase_model, self.settings.dop_origin,
+                                         PE)
+        rel = psi - P0
+        img = np.ascontiguousarray(np.stack([np.cos(rel), np.sin(rel), R], axis=-1),
+                                   dtype=np.float32)
+        y = ((g.phi0 - p0[0]) / (p0[1] - p0[0])).astype(np.float32)
+        return dict(img=img, lpe0=np.float32(np.log(1e-3)),
+                    inv_dl=np.float32((ne - 1) / (np.log(pe[-1] - p0min) - np.log(1e-3))),
+                    p0min=np.float32(p0min), ne=ne, y=y)
+
+    def descatter_ending(self, cross: Frame, phi_end, confidence: bool = True
+                         ) -> DescatterResult:
+        """Descatter ``cross`` with the integrals ending at ``phi_end`` (H, W) [rad] (NaN:
+        the geometry's end, as :meth:`descatter`)."""
+        if not self.active:
+            return self.descatter(cross, confidence=confidence)
+        t = self._tab
+        g = self.geometry
+        d = np.nan_to_num(np.asarray(phi_end, np.float64) - t["p0min"], nan=np.inf)
+        x = (np.log(np.maximum(d, 1e-3)) - t["lpe0"]) * t["inv_dl"]
+        x = np.clip(x, 0, t["ne"] - 1).astype(np.float32)
+        out = cv2.remap(t["img"], x, t["y"], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        cr, sr, R = cv2.split(out)
+        keep = self._ur, self._ui, self._R, self._p, self._psi
+        far = ~np.isfinite(np.asarray(phi_end))
+        try:
+            ur = cr * g.cos_phi0 - sr * g.sin_phi0
+            ui = cr * g.sin_phi0 + sr * g.cos_phi0
+            self._ur = np.where(far, keep[0], ur).astype(np.float32)
+            self._ui = np.where(far, keep[1], ui).astype(np.float32)
+            self._R = np.where(far, keep[2], R).astype(np.float32)
+            self._p = (self._R * self._R - np.float32(1)).astype(np.float32)
+            self._psi = np.where(far, keep[4], g.phi0 + np.arctan2(sr, cr)).astype(np.float32)
+            return self.descatter(cross, confidence=confidence)
+        finally:
+            self._ur, self._ui, self._R, self._p, self._psi = keep
+
+
+class MultiFrequencyDescatterer:
+    """Descattering per frequency and unwrapping over the set (module docstring).
+
+    ``geometries``: frequency [Hz] -> :class:`~.geometry.Geometry` of the same camera at that
+    frequency (>= 2 frequencies); ``max_depth_m`` (default the settings'): the depth range
+    of the unwrapping, at most the set's unambiguous range; ``truncate``: the second pass
+    with integrals ending at the surface (None: when the calibration has no ``fog_end``).
+    """
+
+    def __init__(self, geometries: Dict[float, Geometry], calib: Calibration,
+                 settings: Settings, truncate: Optional[bool] = None):
+        if len(geometries) < 2:
+            raise ValueError(f"multi-frequency descattering needs >= 2 frequencies, got "
+                             f"{sorted(geometries)}")
+        self.freqs: List[float] = sorted((float(f) for f in geometries), reverse=True)
+        self.geometries = {f: geometries[f] for f in self.freqs}
+        self.calib = calib
+        self.settings = settings
+        self.truncate = calib.fog_end is None if truncate is None else bool(truncate)
+        self.ref = self.freqs[0]
+        g = self.geometries[self.ref]
+        self.max_path_m = min(
+            float(np.max(g.phase_from_depth(np.full(g.shape, settings.max_depth_m)))) * g.mpr,
+            unambiguous_path_m(self.freqs))
+        self.descatterers = {f: _EndingDescatterer(self.geometries[f], calib.at_frequency(f),
+                                                   settings) for f in self.freqs}
+        self.state: Optional[ScatteringState] = None
+
+    def set_state(self, state: Optional[ScatteringState]) -> None:
+        """Arm every frequency's descatterer with ``state`` (estimated at any frequency)."""
+        self.state = state
+        for f, d in self.descatterers.items():
+            d.set_state(None if state is None
+                        else state.at_frequency(f, k0=self._k0_at(state, f)))
+
+    def _k0_at(self, state: ScatteringState, f: float) -> float:
+        """k0 at ``f``: the calibration's there, scaled as the state's k0 is to the
+        calibration's at the state's own frequency (the robust estimator's k0 in fog)."""
+        own = self.calib.at_frequency(state.fmod_hz).k0
+        return self.calib.at_frequency(f).k0 * (state.k0 / own)
+
+    def phase_sd(self, res: DescatterResult, cross: Frame):
+        """Standard deviation [rad] of a descattered target phase (module docstring)."""
+        eta = np.float32(self.settings.unwrap_backscatter_error)
+        var = component_variance(cross.s, self.settings)
+        var = var + np.square(eta * res.backscatter_amplitude)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            sd = np.sqrt(var) / res.amplitude
+        bad = (res.flags & INVALID) != 0
+        return np.where(bad, np.float32(np.inf), sd).astype(np.float32)
+
+    def _unwrap(self, results: Dict[float, DescatterResult], crosses: Dict[float, Frame]):
+        phase = np.stack([results[f].phase for f in self.freqs])
+        sd = np.stack([self.phase_sd(results[f], crosses[f]) for f in self.freqs])
+        st = self.settings
+        return unwrap(phase, sd, self.freqs, self.max_path_m, 0.0, st.unwrap_min_margin,
+                      st.unwrap_max_chi2)
+
+    def descatter(self, crosses: Dict[float, Frame], remove: bool = True,
+                  confidence: bool = True) -> MultiFrequencyResult:
+        """Depth from the cross frames ``crosses`` (frequency [Hz] -> Frame, one for each of
+        :attr:`freqs`); ``remove=False``: no descattering (conventional multi-frequency ToF,
+        the same unwrapping)."""
+        missing = [f for f in self.freqs if f not in crosses]
+        if missing:
+            raise ValueError(f"no cross frame at {', '.join(f'{f / 1e6:g} MHz' for f in missing)}")
+        res = {f: self.descatterers[f].descatter(crosses[f], remove=remove,
+                                                 confidence=confidence and f == self.ref)
+               for f in self.freqs}
+        uw = self._unwrap(res, crosses)
+        if remove and self.truncate and self.descatterers[self.ref].active:
+            res = {f: self.descatterers[f].descatter_ending(
+                crosses[f], uw.path / self.geometries[f].mpr,
+                confidence=confidence and f == self.ref) for f in self.freqs}
+            uw = self._unwrap(res, crosses)
+        return self._result(res, uw, confidence)
+
+    def _result(self, res, uw: UnwrapResult, confidence: bool) -> MultiFrequencyResult:
+        g = self.geometries[self.ref]
+        flags = np.zeros(g.shape, np.uint8)
+        for r in res.values():
+            flags |= r.flags
+        flags |= uw.ambiguous.view(np.uint8) * np.uint8(AMBIGUOUS)
+        depth = g.depth_from_path(uw.path).astype(np.float32)
+        with np.errstate(invalid="ignore"):
+            out = (depth < g.min_depth_m) | (depth > self.settings.max_depth_m)
+        flags |= out.view(np.uint8) * np.uint8(PHASE_RANGE)
+        depth[(flags & INVALID) != 0] = np.nan
+        conf = None
+        if confidence:
+            conf = (res[self.ref].confidence * uw.confidence).astype(np.float32)
+            conf[~np.isfinite(depth)] = 0
+        return MultiFrequencyResult(depth=depth, path=uw.path, confidence=conf,
+                                    amplitude=res[self.ref].amplitude, flags=flags,
+                                    ambiguous=uw.ambiguous, unwrap=uw, per_frequency=res)
