@@ -147,6 +147,10 @@ def cmd_process(a) -> int:
         dh = dehaze(ctx.pair.parallel.s, ctx.pair.cross.s, st.dehaze_P, st.dehaze_A_inf)
     files = write_outputs(a.out, cap, out, ctx.geometry, dh)
     print(f"{a.method}: wrote {len(files)} files to {a.out}")
+    if "ambiguous" in out.images:
+        freqs = ", ".join(f"{f / 1e6:g}" for f in sorted(cap.frequencies_hz, reverse=True))
+        print(f"  unwrapped over {freqs} MHz: ambiguous "
+              f"{100 * float(np.mean(out.images['ambiguous'])):.1f} % of pixels")
     if out.state is not None:
         s = out.state
         print(f"  scattering state: sigma {s.sigma:.4f}/rad, sigma_i {s.sigma_i:.4f}/rad, "
