@@ -227,7 +227,7 @@ class Settings:
     frequencies_hz: list = field(default_factory=lambda: [80e6, 60e6, 50e6])
     unwrap_min_margin: float = 13.8
     unwrap_max_chi2: float = 13.8
-    unwrap_backscatter_error: float = 0.05
+    unwrap_backscatter_error: float = 1.0
 
     def __post_init__(self):
         if self.phase_model not in ("exact", "mean"):

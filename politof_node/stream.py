@@ -37,6 +37,15 @@ frames until the first state exists unless ``publish_without_state``; a method w
 frame comes; any other exception is a fault and reaches the caller. The confidence is
 computed only for a ``wants`` that has it, unless the settings' ``min_confidence`` needs it
 (:meth:`~politof_node.methods.Method.descatter` applies the threshold).
+
+A multi-frequency method (``range``, ``cross-mf``: ``Method.multi_frequency``) makes one
+depth frame of the cross frames at every frequency of the settings' ``frequencies_hz``
+(docs/RANGE.md): frames are grouped by their ``fmod_hz`` (frames at other frequencies are
+counted as ``off_set`` and not used), the newest cross frame of each frequency is held, and
+the set is descattered when its last frequency arrives, all within ``max_pair_gap_s`` and of
+the same camera. A parallel frame pairs with the held cross frame of its frequency and gives
+the state (in line: ``state_lag_s`` and the ``executor`` apply to single-frequency methods);
+the state serves every frequency. Each cross frame enters one depth frame at most.
 """
 from __future__ import annotations
 
@@ -97,12 +106,15 @@ class CrossOutput:
     """Results of one cross frame: ``images`` name -> (H, W) array (only those asked for:
     depth float32 [m] NaN invalid, amplitude [DN], confidence [0, 1], backscatter_amplitude
     [DN], backscatter_phase [rad], flags uint8); ``state`` used (None: no state yet);
-    ``frame`` the input; ``geometry`` for point clouds."""
+    ``frame`` the input (of a multi-frequency depth frame: its last cross frame);
+    ``geometry`` for point clouds; ``ambiguous_fraction`` the share of pixels whose
+    unwrapping was ambiguous (None: a single-frequency method, or no depth computed)."""
 
     frame: DecodedTaps
     geometry: Geometry
     images: Dict[str, np.ndarray]
     state: Optional[ScatteringState]
+    ambiguous_fraction: Optional[float] = None
 
 
 @dataclass
@@ -172,6 +184,11 @@ class ProcessingCore:
         self._parallel: Optional[_Held] = None
         self._cross: Optional[_Held] = None
         self.counts = {"pairs": 0, "cross_out": 0, "pairs_refused": 0, "held_dropped": 0}
+        #: multi-frequency methods: the newest frames by frequency [Hz]
+        self._mf_cross: Dict[float, _Held] = {}
+        self._mf_parallel: Dict[float, _Held] = {}
+        if self.method.multi_frequency:
+            self.counts["off_set"] = 0
 
     # -- per-frame setup ---------------------------------------------------------------------
     def _calib_for(self, f: DecodedTaps) -> Calibration:
@@ -268,11 +285,95 @@ class ProcessingCore:
         self.counts["cross_out"] += 1
         return CrossOutput(frame=c.frame, geometry=c.geometry, images=images, state=state)
 
+    # -- multi-frequency methods -----------------------------------------------------------
+    def _mf_set(self) -> Optional[Dict[float, _Held]]:
+        """The held cross frames of the whole frequency set, if they make a depth frame:
+        none used yet, one camera, within ``max_pair_gap_s``."""
+        freqs = self.settings.frequencies_hz
+        held = [self._mf_cross.get(f) for f in freqs]
+        if any(h is None or h.used for h in held):
+            return None
+        stamps = [h.frame.stamp for h in held]
+        first = held[0].frame
+        if max(stamps) - min(stamps) > self.max_pair_gap_s or any(
+                h.frame.shape != first.shape or not np.array_equal(h.frame.K, first.K)
+                or not np.array_equal(h.frame.light_offset_m, first.light_offset_m)
+                for h in held):
+            return None
+        return dict(zip(freqs, held))
+
+    def _mf_context(self, held: Dict[float, _Held], state) -> MethodContext:
+        """The method's view of a set of cross frames (and the parallel frames that pair)."""
+        pairs, geos = {}, {}
+        for f, c in held.items():
+            p = self._mf_parallel.get(f)
+            par = p.phasors if p is not None and self._pairable(p, c) else None
+            pairs[f] = PolarizerPair(parallel=par, cross=c.phasors)
+            geos[f] = c.geometry
+        top = held[max(held)]
+        return MethodContext(capture=None, pair=pairs[max(held)], geometry=top.geometry,
+                             calib=top.calib, settings=self.settings, state=state,
+                             stamp=top.frame.stamp, frequency_pairs=pairs,
+                             frequency_geometries=geos)
+
+    def _mf_output(self, held: Dict[float, _Held], wants: Set[str]) -> List[Any]:
+        if self.method.needs_state and self.state is None and not self.publish_without_state:
+            return []
+        img_wants = [k for k in IMAGE_OUTPUTS if k in wants]
+        images: Dict[str, np.ndarray] = {}
+        amb = None
+        last = max(held.values(), key=lambda h: h.frame.stamp)
+        if img_wants:
+            ctx = self._mf_context(held, self.state)
+            out = self.method.descatter(ctx, self.state, confidence="confidence" in img_wants)
+            images = _images(out, img_wants)
+            amb = float(np.mean(out.images["ambiguous"]))
+        for h in held.values():
+            h.used = True
+        self.counts["cross_out"] += 1
+        return [CrossOutput(frame=last.frame, geometry=held[max(held)].geometry, images=images,
+                            state=self.state, ambiguous_fraction=amb)]
+
+    def _process_mf(self, h: _Held, wants: Set[str]) -> List[Any]:
+        f = h.frame
+        freq = float(f.fmod_hz)
+        if freq not in self.settings.frequencies_hz:
+            self.counts["off_set"] += 1
+            return []
+        out: List[Any] = []
+        if f.kind == "parallel":
+            self._mf_parallel[freq] = h
+            c = self._mf_cross.get(freq)
+            if c is None:
+                return out
+            if not self._pairable(h, c):
+                self.counts["pairs_refused"] += 1
+                return out
+            st = self.method.estimate(_single(self._mf_context({freq: c}, None)))
+            h.used = True
+            self.counts["pairs"] += 1
+            if st is not None:
+                self.state = st
+                dehazed = self._dehaze(h, c) if "dehazed" in wants else None
+                out.append(StateOutput(state=st, parallel=h.frame, cross=c.frame,
+                                       dehazed=dehazed))
+        else:
+            prev = self._mf_cross.get(freq)
+            if prev is not None and not prev.used:
+                self.counts["held_dropped"] += 1
+            self._mf_cross[freq] = h
+        held = self._mf_set()
+        if held is not None:
+            out.extend(self._mf_output(held, wants))
+        return out
+
     # -- entry point -----------------------------------------------------------------------
     def process(self, f: DecodedTaps, wants: Set[str]) -> List[Any]:
         """Feed one frame; returns the outputs it triggers (see the class docstring)."""
         out: List[Any] = []
         h = self._hold(f)
+        if self.method.multi_frequency:
+            return self._process_mf(h, wants)
         if self._pending is not None and f.stamp >= self._pending.effective:
             out.extend(self._adopt())
         if f.kind == "parallel":
@@ -312,6 +413,12 @@ class ProcessingCore:
             if co is not None:
                 out.append(co)
         return out
+
+
+def _single(ctx: MethodContext) -> MethodContext:
+    """A multi-frequency method's context for one pair (its ``pair``): the state's."""
+    return dataclasses.replace(ctx, frequency_pairs={ctx.geometry.fmod_hz: ctx.pair},
+                               frequency_geometries={ctx.geometry.fmod_hz: ctx.geometry})
 
 
 def _images(out: MethodOutput, wants: List[str]) -> Dict[str, np.ndarray]:

@@ -22,9 +22,9 @@ from .registry import (Method, MethodContext, MethodOutput, NeedsParallelFrame, 
                        register_method)
 
 
-def frequency_pairs(ctx: MethodContext) -> Dict[float, PolarizerPair]:
+def frequency_pairs(ctx: MethodContext, minimum: int = 2) -> Dict[float, PolarizerPair]:
     """The context's frames by frequency [Hz]: its ``frequency_pairs``, else every frequency
-    of its multi-frequency capture; ValueError with fewer than two."""
+    of its multi-frequency capture; ValueError with fewer than ``minimum``."""
     if ctx.frequency_pairs is not None:
         pairs = dict(ctx.frequency_pairs)
     elif ctx.capture is not None and ctx.capture.multi_frequency:
@@ -33,9 +33,9 @@ def frequency_pairs(ctx: MethodContext) -> Dict[float, PolarizerPair]:
                  for f in ctx.capture.frequencies_hz}
     else:
         pairs = {}
-    if len(pairs) < 2:
-        raise ValueError("multi-frequency depth needs frames at >= 2 modulation frequencies; "
-                         f"the context has {len(pairs) or 1}")
+    if len(pairs) < minimum:
+        raise ValueError(f"multi-frequency depth needs frames at >= {minimum} modulation "
+                         f"frequencies; the context has {len(pairs)}")
     return pairs
 
 
@@ -50,6 +50,7 @@ class MultiFrequencyMethod(Method):
         super().__init__(name, description)
         self.remove = remove
         self.needs_state = remove
+        self.multi_frequency = True
         self._armed: List[tuple] = []
         self._lock = threading.Lock()
 
@@ -61,7 +62,7 @@ class MultiFrequencyMethod(Method):
     def estimate(self, ctx: MethodContext) -> Optional[ScatteringState]:
         if not self.remove:
             return None
-        pairs = frequency_pairs(ctx)
+        pairs = frequency_pairs(ctx, minimum=1)
         with_par = sorted((f for f, p in pairs.items() if p.parallel is not None), reverse=True)
         if not with_par:
             raise NeedsParallelFrame(self.name)

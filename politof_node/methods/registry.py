@@ -92,6 +92,9 @@ class Method:
     #: whether :meth:`descatter` is the method only with a state (without one it gives
     #: plain cross-polarized ToF): a streaming core then waits for the first state
     needs_state: bool = False
+    #: whether the method makes depth from the frames of several modulation frequencies
+    #: (``MethodContext.frequency_pairs``): a streaming core then groups frames by frequency
+    multi_frequency: bool = False
 
     def __init__(self, name: str, description: str):
         self.name = name
