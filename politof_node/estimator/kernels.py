@@ -174,67 +174,91 @@ def root_weights(A, ok, disc, c, R, s, saturated, c0, c1, w):
 @njit(**_JIT)
 def unwrap_ml(phase, sd, lam, ref, n_lo, n_hi, L_lo, L_hi, tol, min_margin, max_chi2,
               path, chi2, margin, conf, ambiguous, wraps):
-    """:func:`politof_node.estimator.unwrap._unwrap_numpy` pixel by pixel: the maximum
+    """:func:`politof_node.estimator.unwrap._unwrap_numpy` row by row: the maximum
     likelihood wrap hypothesis over the frequency set, its path, chi2, margin to the
-    runner-up, confidence and the ambiguity test (float32, the same operations)."""
+    runner-up, confidence and the ambiguity test, in the reference's float32 operations. The
+    loop over a row's pixels is innermost and branch-free, so that it vectorizes."""
     F, H, W = phase.shape
-    two_pi = np.float32(2 * np.pi)
+    inv_two_pi = np.float32(1.0 / (2 * np.pi))
     half = np.float32(0.5)
     one = np.float32(1.0)
+    zero = np.float32(0.0)
     big = np.float32(np.inf)
-    frac = np.empty(F, np.float32)
-    w = np.empty(F, np.float32)
-    Lk = np.empty(F, np.float32)
+    inv_lam = np.empty(F, np.float32)
+    sd_scale = np.empty(F, np.float32)
+    for k in range(F):
+        inv_lam[k] = one / lam[k]
+        sd_scale[k] = lam[k] * inv_two_pi
+    frac = np.empty((F, W), np.float32)
+    w = np.empty((F, W), np.float32)
+    inv_wsum = np.empty(W, np.float32)
+    usable = np.empty(W, np.bool_)
+    best = np.empty(W, np.float32)
+    second = np.empty(W, np.float32)
+    best_L = np.empty(W, np.float32)
+    best_n = np.empty(W, np.int32)
+    acc = np.empty(W, np.float32)
+    c2 = np.empty(W, np.float32)
+    Lk = np.empty((F, W), np.float32)
+    lo = L_lo - tol
+    hi = L_hi + tol
     for i in range(H):
         for j in range(W):
-            usable = True
-            wsum = np.float32(0.0)
-            for k in range(F):
-                p = phase[k, i, j]
-                fr = np.float32(np.mod(p, two_pi)) / two_pi
-                frac[k] = fr
-                x = one / (sd[k, i, j] * (lam[k] / two_pi))
+            usable[j] = True
+            inv_wsum[j] = zero
+        for k in range(F):
+            for j in range(W):
+                c = phase[k, i, j] * inv_two_pi
+                fr = c - np.floor(c)                     # cycles in [0, 1)
+                frac[k, j] = zero if fr >= one else fr
+                x = one / (sd[k, i, j] * sd_scale[k])
                 wk = x * x
-                if not (np.isfinite(wk) and wk > 0):
-                    usable = False
-                    wk = one
-                w[k] = wk
-                wsum += wk
-            best = big
-            second = big
-            best_L = np.float32(np.nan)
-            best_n = -1
-            for n in range(n_lo, n_hi + 1):
-                L_ref = (frac[ref] + np.float32(n)) * lam[ref]
-                acc = np.float32(0.0)
-                for k in range(F):
-                    if k == ref:
-                        Lk[k] = L_ref
-                    else:
-                        nk = np.floor(L_ref / lam[k] - frac[k] + half)
-                        Lk[k] = (frac[k] + nk) * lam[k]
-                    acc += w[k] * Lk[k]
-                L_hat = acc / wsum
-                c2 = np.float32(0.0)
-                for k in range(F):
-                    d = Lk[k] - L_hat
-                    c2 += w[k] * (d * d)
-                if not (L_hat >= L_lo - tol and L_hat <= L_hi + tol):
-                    c2 = big
-                if c2 < best:
-                    second = best
-                    best = c2
-                    best_L = L_hat
-                    best_n = n
-                elif c2 < second:
-                    second = c2
-            m = second - best
-            ok = (usable and np.isfinite(best) and best <= max_chi2 and m >= min_margin
-                  and best_L >= L_lo and best_L <= L_hi)
-            path[i, j] = best_L if ok else np.float32(np.nan)
-            chi2[i, j] = best if usable else big
-            mm = m if usable else np.float32(0.0)
-            margin[i, j] = mm
-            conf[i, j] = one / (one + np.exp(-half * mm)) if ok else np.float32(0.0)
-            ambiguous[i, j] = usable and not ok
-            wraps[i, j] = best_n if ok else -1
+                good = wk > zero and wk < big
+                usable[j] = usable[j] and good
+                w[k, j] = wk if good else one
+                inv_wsum[j] += w[k, j]
+        for j in range(W):
+            inv_wsum[j] = one / inv_wsum[j]
+            best[j] = big
+            second[j] = big
+            best_L[j] = np.float32(np.nan)
+            best_n[j] = -1
+        for n in range(n_lo, n_hi + 1):
+            fn = np.float32(n)
+            for j in range(W):
+                Lk[ref, j] = (frac[ref, j] + fn) * lam[ref]
+                acc[j] = zero
+            for k in range(F):
+                if k != ref:
+                    for j in range(W):
+                        nk = np.floor(Lk[ref, j] * inv_lam[k] - frac[k, j] + half)
+                        Lk[k, j] = (frac[k, j] + nk) * lam[k]
+            for k in range(F):
+                for j in range(W):
+                    acc[j] += w[k, j] * Lk[k, j]
+            for j in range(W):
+                acc[j] *= inv_wsum[j]                    # L_hat
+                c2[j] = zero
+            for k in range(F):
+                for j in range(W):
+                    d = Lk[k, j] - acc[j]
+                    c2[j] += w[k, j] * (d * d)
+            for j in range(W):
+                L_hat = acc[j]
+                v = c2[j] if (L_hat >= lo and L_hat <= hi) else big
+                better = v < best[j]
+                second[j] = best[j] if better else min(second[j], v)
+                best_L[j] = L_hat if better else best_L[j]
+                best_n[j] = n if better else best_n[j]
+                best[j] = v if better else best[j]
+        for j in range(W):
+            b = best[j]
+            m = second[j] - b
+            ok = (usable[j] and b <= max_chi2 and m >= min_margin and best_L[j] >= L_lo
+                  and best_L[j] <= L_hi)
+            path[i, j] = best_L[j] if ok else np.float32(np.nan)
+            chi2[i, j] = b if usable[j] else big
+            margin[i, j] = m if usable[j] else zero
+            conf[i, j] = one / (one + np.exp(-half * m)) if ok else zero
+            ambiguous[i, j] = usable[j] and not ok
+            wraps[i, j] = best_n[j] if ok else -1

@@ -115,21 +115,26 @@ class _EndingDescatterer(Descatterer):
             return self.descatter(cross, confidence=confidence)
         t = self._tab
         g = self.geometry
-        d = np.nan_to_num(np.asarray(phi_end, np.float64) - t["p0min"], nan=np.inf)
-        x = (np.log(np.maximum(d, 1e-3)) - t["lpe0"]) * t["inv_dl"]
-        x = np.clip(x, 0, t["ne"] - 1).astype(np.float32)
+        pe = np.asarray(phi_end, np.float32)
+        far = np.isnan(pe)
+        x = np.subtract(pe, t["p0min"])
+        np.maximum(x, np.float32(1e-3), out=x)
+        np.log(x, out=x)
+        x -= t["lpe0"]
+        x *= t["inv_dl"]
+        np.clip(x, 0, t["ne"] - 1, out=x)
+        x[far] = 0
         out = cv2.remap(t["img"], x, t["y"], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
         cr, sr, R = cv2.split(out)
         keep = self._ur, self._ui, self._R, self._p, self._psi
-        far = ~np.isfinite(np.asarray(phi_end))
         try:
             ur = cr * g.cos_phi0 - sr * g.sin_phi0
             ui = cr * g.sin_phi0 + sr * g.cos_phi0
-            self._ur = np.where(far, keep[0], ur).astype(np.float32)
-            self._ui = np.where(far, keep[1], ui).astype(np.float32)
-            self._R = np.where(far, keep[2], R).astype(np.float32)
-            self._p = (self._R * self._R - np.float32(1)).astype(np.float32)
-            self._psi = np.where(far, keep[4], g.phi0 + np.arctan2(sr, cr)).astype(np.float32)
+            psi = g.phi0.astype(np.float32) + np.arctan2(sr, cr)
+            for new, old in ((ur, keep[0]), (ui, keep[1]), (R, keep[2]), (psi, keep[4])):
+                np.copyto(new, old, where=far)
+            self._ur, self._ui, self._R, self._psi = ur, ui, R, psi
+            self._p = R * R - np.float32(1)
             return self.descatter(cross, confidence=confidence)
         finally:
             self._ur, self._ui, self._R, self._p, self._psi = keep

@@ -138,14 +138,18 @@ def unwrap(phase, sd, freqs_hz, max_path_m, min_path_m: float = 0.0,
 def _unwrap_numpy(phase, sd, lam, ref, n_lo, n_hi, L_lo, L_hi, tol, min_margin, max_chi2,
                   path, chi2, margin, conf, ambiguous, wraps):
     """The reference of :func:`politof_node.estimator.kernels.unwrap_ml` (float32)."""
-    two_pi = np.float32(2 * np.pi)
+    inv_two_pi = np.float32(1.0 / (2 * np.pi))
+    one = np.float32(1.0)
     F = phase.shape[0]
-    frac = np.mod(phase, two_pi) / two_pi                          # cycles in [0, 1)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        w = np.square(np.float32(1.0) / (sd * (lam[:, None, None] / two_pi)))
-    usable = np.all(np.isfinite(w) & (w > 0), axis=0)
-    w = np.where(usable[None], w, np.float32(1.0))
-    wsum = np.sum(w, axis=0)
+    c = phase * inv_two_pi
+    frac = c - np.floor(c)                                         # cycles in [0, 1)
+    frac[frac >= one] = 0
+    inv_lam = (one / lam).astype(np.float32)
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        w = np.square(one / (sd * (lam * inv_two_pi)[:, None, None]))
+    usable = np.all((w > 0) & (w < np.inf), axis=0)
+    w = np.where(usable[None], w, one)
+    inv_wsum = one / np.sum(w, axis=0)
     big = np.float32(np.inf)
     best = np.full(path.shape, big, np.float32)
     second = np.full(path.shape, big, np.float32)
@@ -158,9 +162,9 @@ def _unwrap_numpy(phase, sd, lam, ref, n_lo, n_hi, L_lo, L_hi, tol, min_margin, 
             if k == ref:
                 Lk[k] = L_ref
             else:
-                nk = np.floor(L_ref / lam[k] - frac[k] + np.float32(0.5))
+                nk = np.floor(L_ref * inv_lam[k] - frac[k] + np.float32(0.5))
                 Lk[k] = (frac[k] + nk) * lam[k]
-        L_hat = np.sum(w * Lk, axis=0) / wsum
+        L_hat = np.sum(w * Lk, axis=0) * inv_wsum
         c2 = np.sum(w * np.square(Lk - L_hat), axis=0)
         inside = (L_hat >= L_lo - tol) & (L_hat <= L_hi + tol)
         c2 = np.where(inside, c2, big)
@@ -169,14 +173,15 @@ def _unwrap_numpy(phase, sd, lam, ref, n_lo, n_hi, L_lo, L_hi, tol, min_margin, 
         best = np.where(better, c2, best)
         best_L = np.where(better, L_hat, best_L)
         best_n = np.where(better, np.int32(n), best_n)
-    m = second - best
-    ok = usable & np.isfinite(best) & (best <= max_chi2) & (m >= min_margin) \
-        & (best_L >= L_lo) & (best_L <= L_hi)
+    with np.errstate(invalid="ignore"):
+        m = second - best
+        ok = usable & (best <= max_chi2) & (m >= min_margin) & (best_L >= L_lo) \
+            & (best_L <= L_hi)
     path[...] = np.where(ok, best_L, np.float32(np.nan))
     chi2[...] = np.where(usable, best, big)
     margin[...] = np.where(usable, m, np.float32(0))
-    with np.errstate(over="ignore"):
-        c = np.float32(1.0) / (np.float32(1.0) + np.exp(-np.float32(0.5) * margin))
-    conf[...] = np.where(ok, c, np.float32(0))
+    with np.errstate(over="ignore", invalid="ignore"):
+        cf = one / (one + np.exp(-np.float32(0.5) * margin))
+    conf[...] = np.where(ok, cf, np.float32(0))
     ambiguous[...] = usable & ~ok
     wraps[...] = np.where(ok, best_n, np.int32(-1))
