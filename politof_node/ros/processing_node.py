@@ -1,8 +1,10 @@
 """processing_node: polarimetric taps in, descattered depth, point cloud and state out.
 
 A thin shell over :class:`politof_node.stream.ProcessingCore` (pairing, scattering
-state, descattering; METHOD.md section 6). The subscriber callback only sorts messages into
-newest-frame-wins slots (one for parallel, one for cross frames,
+state, descattering; METHOD.md section 6; frames grouped by frequency for the
+multi-frequency methods, docs/RANGE.md). The subscriber callback only sorts messages into
+newest-frame-wins slots (one for parallel, one for cross frames, and one of each per
+frequency of the settings' ``frequencies_hz``,
 :class:`politof_node.ros.latest.LatestSlots`); a worker thread decodes, checks and processes
 them, so a slow consumer drops stale frames instead of building latency (optionally a
 second thread builds and sends the output messages of one frame while the worker computes
@@ -23,7 +25,9 @@ Parameters (private, ``~name``):
                                          constants (k0_in_fog, forward delay) come from
                                          the calibration
   ``calibration`` (dict, {})             calibration keys overriding the file's
-  ``settings`` (dict, {})                settings keys overriding the file's
+  ``settings`` (dict, {})                settings keys overriding the file's, e.g.
+                                         ``{max_depth_m: 14.0, frequencies_hz: [80e6, 60e6,
+                                         50e6]}`` for ``method: range`` (docs/RANGE.md)
   ``angle_tolerance_deg`` (float, 1.0)   |angle - 0| or |angle - 90| (mod 180) to count as
                                          parallel / cross; other angles are malformed
   ``max_pair_gap_s`` (float, 60.0)       parallel and cross frames further apart [s] are
@@ -99,7 +103,9 @@ frame id):
                                          received) and latency (stamp -> outputs
                                          published), processing time by stage, dropped
                                          frames, state, garbage-collector pauses,
-                                         malformed messages by reason
+                                         malformed messages by reason; for a
+                                         multi-frequency method the share of pixels
+                                         whose unwrapping was ambiguous
 """
 from __future__ import annotations
 
@@ -109,7 +115,7 @@ import sys
 import threading
 import time
 from dataclasses import dataclass, field
-from typing import Set
+from typing import Optional, Set
 
 import numpy as np
 import yaml
@@ -184,7 +190,12 @@ class ProcessingNode:
         self._tune_lock = threading.Lock()
         self._tuned = (cfg.method, settings)     # the values accepted last
         self._next_core = None                   # (method, core) with them, for the next frame
-        self.slots = LatestSlots(["parallel", "cross"])
+        # one newest-frame slot per kind, and per frequency of the set: the frames of a
+        # multi-frequency depth frame come in a row and must not replace each other
+        self._set_keys = {(k, float(f)): f"{k}@{f:.0f}" for k in ("parallel", "cross")
+                          for f in settings.frequencies_hz}
+        self.slots = LatestSlots(["parallel", "cross"] + list(self._set_keys.values()))
+        self.ambiguous_fraction: Optional[float] = None
         self.malformed = Counts(REASONS + ("processing_error",))
         self.rate_in = RateMeter()
         self.rate_depth = RateMeter()
@@ -303,7 +314,8 @@ class ProcessingNode:
                                f"neither parallel (0) nor cross (90) within "
                                f"{self.cfg.angle_tolerance_deg} deg")
             return
-        self.slots.put(kind, (msg, rospy.get_time()))
+        self.slots.put(self._set_keys.get((kind, float(msg.fmod_hz)), kind),
+                       (msg, rospy.get_time()))
 
     # -- what is listened to ---------------------------------------------------------------
     def wants(self) -> Set[str]:
@@ -444,6 +456,8 @@ class ProcessingNode:
         import rospy
         from ..units import depth_m_to_mm_u16
         from .conversions import depth_cloud_msg, image_msg
+        if o.ambiguous_fraction is not None:
+            self.ambiguous_fraction = o.ambiguous_fraction
         h = o.frame.header
         im = o.images
         n = getattr(self, "_n", {})
@@ -529,8 +543,11 @@ class ProcessingNode:
         if gc2:
             stat.add("gc full collection last [ms]", f"{gc2[-1]:.1f}")
         stat.add("taps received", str(self.rate_in.total))
-        stat.add("dropped parallel", str(self.slots.dropped["parallel"]))
-        stat.add("dropped cross", str(self.slots.dropped["cross"]))
+        for kind in ("parallel", "cross"):
+            n = sum(v for k, v in self.slots.dropped.items() if k.split("@")[0] == kind)
+            stat.add(f"dropped {kind}", str(n))
+        if self.ambiguous_fraction is not None:
+            stat.add("ambiguous unwrap share", f"{self.ambiguous_fraction:.4f}")
         for k, v in self.core.counts.items():
             stat.add(k, str(v))
         if st is not None:
