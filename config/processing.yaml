@@ -14,3 +14,8 @@ min_confidence: 0.0      # confidence below which a pixel gets no depth, flag lo
 backscatter_smoothing_px: 3   # radius [px] of the average of A (0: per pixel, the paper)
 dop_origin: fog_start    # DoP of backscatter decays from the fog start ('camera': the paper's eq. 8)
 baselines: {}             # options of the baselines by name (docs/BASELINES.md)
+# multi-frequency depth (methods range, cross-mf; docs/RANGE.md)
+frequencies_hz: [80.0e+6, 60.0e+6, 50.0e+6]  # the set of one depth frame: 15 m unambiguous (gcd 10 MHz)
+unwrap_min_margin: 13.8  # chi2 of the runner-up minus the best's, at least (2 ln 1000): else ambiguous
+unwrap_max_chi2: 13.8    # chi2 of the best wrap hypothesis, at most (99.9 % point, 2 dof): else ambiguous
+unwrap_backscatter_error: 1.0  # share of the removed backscatter amplitude counted as phase noise
