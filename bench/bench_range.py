@@ -2,16 +2,18 @@
 """Depth to 15 m (docs/RANGE.md): figures of the ``range`` method against conventional
 multi-frequency ToF on the same cross frames with the same unwrapping (``cross-mf``).
 
-    python bench/bench_range.py [--size 160x120] [--visibilities 0,15,8,4] [--seed 0]
+    python bench/bench_range.py [--scene bench|corridor|road] [--size 160x120]
+                                [--visibilities 0,15,8,4] [--seed 0] [--min-amplitude 2]
                                 [--timing-size 640x480] [--repeat 20] [--no-timing]
                                 [--wrap-table]
 
 Prints, per visibility V (sigma_t = 3.912 / V; 0: clear air) and range bin (0-1.87,
-1.87-4, 4-8, 8+ m):
+1.87-4, 4-8, 8+ m), over the scene's object pixels (the simulator's corridor and road:
+the pixels that see an object; the benchmark's own corridor: every lit surface pixel):
 
-- ``visible``: the surface pixels whose direct return at the highest frequency (the
-  simulator's fog-attenuated target component behind the detector polarizer, not an
-  estimate) is above 3 sigma of the tap noise of the cross frame;
+- ``visible``: the pixels whose direct return at the highest frequency (the simulator's
+  fog-attenuated target component behind the detector polarizer, not an estimate) is above
+  3 sigma of the tap noise of the cross frame;
 - ``coverage``: the share of those that get a depth;
 - ``gross``: the share of published pixels more than 0.5 m off (wrong wraps, backscatter
   read as a surface);
@@ -22,10 +24,15 @@ of candidate sets against the amplitude SNR (synthetic phasors, the unwrapping o
 :mod:`politof_node.estimator.unwrap`), and the time of descattering and unwrapping all F
 frequencies of one depth frame at ``--timing-size`` on one core.
 
-The scene is a corridor 2 m wide and 2.2 m high to 12 m, with boards at 2.5, 4, 6 and 9 m,
-built with the fast simulator's primitives (open fog from a window 2 cm in front of the lens,
-backscatter ending at each surface). Its source is 6.25 x the chamber's design point (the
-chamber's is set for 0.6 m; this one for 1.5 m), so that a board at 8 m in clear air is seen.
+``--scene corridor`` or ``road``: the simulator's open scenes (``sim.rangeset``, with their
+ground truth). ``--scene bench`` (the default until those were there): a corridor 2 m wide
+and 2.2 m high to 12 m, with boards at 2.5, 4, 6 and 9 m, built with the fast simulator's
+primitives (open fog from a window 2 cm in front of the lens, backscatter ending at each
+surface, no interreflections), its source 6.25 x the chamber's design point (the chamber's is
+set for 0.6 m; this one for 1.5 m), so that a board at 8 m in clear air is seen.
+``--min-amplitude`` 2 DN by default: below the chamber's 4 DN, because the unwrapping's own
+noise test decides (no wrong wrap at 2 DN in clear air); the 4 DN threshold would leave out
+visible pixels between 3 tap sigma and 4 DN.
 """
 from __future__ import annotations
 
@@ -81,18 +88,35 @@ def calibration(world, freqs, fog_start_m: float = WINDOW_M):
                        k0_by_fmod_hz={f: world.sensor.k0(f) for f in freqs})
 
 
+def scene_world(args, V: float):
+    """(world, whether the world has a ground truth of objects and direct return) of the
+    scene asked for at visibility ``V`` [m] (0: clear air)."""
+    W, H = args.size
+    if args.scene == "bench":
+        return corridor_world(W, H, V, args.seed), False
+    from politof_node.sim.rangeset import range_world
+    fog = {0.0: "clear", 15.0: "vis15", 8.0: "vis8", 4.0: "vis4"}.get(V, 3.912 / V)
+    return range_world(args.scene, fog, (W, H), args.seed), True
+
+
 def run_visibility(V, args, freqs):
     from politof_node.config import Settings
     from politof_node.methods import get_method, make_context
-    W, H = args.size
-    world = corridor_world(W, H, V, args.seed)
+    world, has_truth = scene_world(args, V)
     cap = world.capture(fmod_hz=freqs)
     cal = calibration(world, freqs, args.fog_start)
     st = Settings(max_depth_m=MAX_DEPTH_M, frequencies_hz=list(freqs),
-                  unwrap_backscatter_error=args.eta, dop_origin=args.dop_origin)
+                  unwrap_backscatter_error=args.eta, dop_origin=args.dop_origin,
+                  min_amplitude_dn=args.min_amplitude)
     ctx = make_context(cap, cal, st)
     gt = cap.depth_gt
-    vis = visible_mask(world, cap, max(freqs))
+    if has_truth:
+        truth = world.truth(freqs, angle_deg=90.0)
+        objects = truth.object_mask & np.isfinite(gt)
+        vis = truth.direct_visible(3.0)[int(np.argmax(freqs))] & objects
+    else:
+        objects = np.isfinite(gt)
+        vis = visible_mask(world, cap, max(freqs))
     outs = {m: get_method(m)(ctx) for m in ("range", "cross-mf")}
     right = {m: np.isfinite(o.depth) & (np.abs(o.depth - gt) <= 0.5) for m, o in outs.items()}
     both = right["range"] & right["cross-mf"]
@@ -102,7 +126,7 @@ def run_visibility(V, args, freqs):
           f"{'cover':>6} {'gross':>7} {'rmse cm':>8}")
     rows = []
     for lo, hi in BINS + ((1.87, np.inf),):
-        b = np.isfinite(gt) & (gt >= lo) & (gt < hi)
+        b = objects & (gt >= lo) & (gt < hi)
         name = f"{lo:g}-{hi:g}" if np.isfinite(hi) else f"{lo:g}+"
         if lo == 1.87 and not np.isfinite(hi):
             name = ">1.87"
@@ -162,7 +186,8 @@ def timing(args, freqs):
     cap = world.capture(fmod_hz=freqs)
     cal = calibration(world, freqs, args.fog_start)
     st = Settings(max_depth_m=MAX_DEPTH_M, frequencies_hz=list(freqs),
-                  unwrap_backscatter_error=args.eta, dop_origin=args.dop_origin)
+                  unwrap_backscatter_error=args.eta, dop_origin=args.dop_origin,
+                  min_amplitude_dn=args.min_amplitude)
     ctx = make_context(cap, cal, st)
     m = get_method("range")
     state = m.estimate(ctx)
@@ -187,6 +212,7 @@ def main(argv=None) -> int:
     from politof_node.cli.args import size_wxh as size
     from politof_node.estimator.unwrap import unambiguous_range_m
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--scene", default="bench", choices=("bench", "corridor", "road"))
     ap.add_argument("--size", type=size, default=(160, 120))
     ap.add_argument("--visibilities", default="0,15,8,4",
                     help="visibilities [m], comma list; 0 is clear air")
@@ -196,6 +222,8 @@ def main(argv=None) -> int:
     ap.add_argument("--fog-start", type=float, default=WINDOW_M,
                     help="the calibration's fog start plane [m] (default: the window)")
     ap.add_argument("--dop-origin", default="fog_start", choices=("fog_start", "camera"))
+    ap.add_argument("--min-amplitude", type=float, default=2.0,
+                    help="min_amplitude_dn [DN] (the settings' default is 4)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--timing-size", type=size, default=(640, 480))
     ap.add_argument("--repeat", type=int, default=20)

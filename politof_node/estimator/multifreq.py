@@ -144,9 +144,9 @@ class MultiFrequencyDescatterer:
     """Descattering per frequency and unwrapping over the set (module docstring).
 
     ``geometries``: frequency [Hz] -> :class:`~.geometry.Geometry` of the same camera at that
-    frequency (>= 2 frequencies); ``max_depth_m`` (default the settings'): the depth range
-    of the unwrapping, at most the set's unambiguous range; ``truncate``: the second pass
-    with integrals ending at the surface (None: when the calibration has no ``fog_end``).
+    frequency (>= 2 frequencies); the settings' ``max_depth_m`` bounds the unwrapping (and
+    the set's unambiguous range does); ``truncate``: the second pass with integrals ending
+    at the surface (None: when the calibration has no ``fog_end``).
     """
 
     def __init__(self, geometries: Dict[float, Geometry], calib: Calibration,
