@@ -11,6 +11,13 @@ fog starts) and closed by a back wall at z = 1.0 m. With the default camera ever
 enters through the open front and ends on an object, a side wall, the floor, the ceiling or the
 back wall, so every pixel has a surface hit.
 
+Two open scenes leave the chamber (:data:`OPEN_SCENES`, ``make_scene("corridor")`` and
+``make_scene("road")``): fog fills the space from the camera's window on with no back wall
+(``Scene.open_fog``). The corridor is 2.0 m wide and 2.2 m high with a back wall at 8 m, the
+camera on its centre line 1.0 m above the floor; the road is a ground plane 0.8 m below the
+camera out to 30 m, and where a pixel sees no surface it sees the sky (``Scene.sky``: no
+return, ``Hits.surface`` -1, range inf).
+
 Surfaces are Lambertian with a per-object reflectance (albedo in [0, 1]) and a small residual
 degree of polarization of the reflected light (``dop``, default 0.02). One ray per pixel
 centre: no supersampling, so depth edges are sharp (no mixed pixels).
@@ -305,13 +312,46 @@ class Chamber(Primitive):
 
 
 @dataclass
+class Ground(Primitive):
+    """A horizontal ground plane ``height_m`` below the camera (y = +height_m, y down),
+    ``half_width_m`` to either side and from the camera out to ``length_m`` in z; beyond it
+    the sky (no hit)."""
+
+    height_m: float = 0.8
+    length_m: float = 30.0
+    half_width_m: float = 15.0
+    reflectance: float = 0.15
+    dop: float = DEFAULT_SURFACE_DOP
+    name: str = "ground"
+
+    def intersect(self, o, d):
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = (self.height_m - o[:, 1]) / d[:, 1]
+        t = np.where(np.isfinite(t) & (t > _EPS), t, np.inf)
+        p = o + np.where(np.isfinite(t), t, 0.0)[:, None] * d
+        inside = (p[:, 2] > 0) & (p[:, 2] <= self.length_m) & (
+            np.abs(p[:, 0]) <= self.half_width_m)
+        t = np.where(inside, t, np.inf)
+        n = np.zeros_like(d)
+        n[:, 1] = 1.0
+        return t, n
+
+
+@dataclass
 class Scene:
-    """A chamber and the objects in it. ``index`` and ``name`` identify it in metadata."""
+    """An enclosure (the chamber, a corridor, the road's ground) and the objects in it.
+    ``index`` and ``name`` identify it in metadata. ``open_fog``: the fog of the scene fills
+    everything from the camera's window on (no back wall); ``sky``: pixels may see no
+    surface (no return). ``interreflection``: the fast World adds one bounce of light between
+    the enclosure's surfaces and everything the camera sees (:mod:`politof_node.sim.bounce`)."""
 
     objects: List[Primitive]
-    chamber: Chamber = field(default_factory=Chamber)
+    chamber: Primitive = field(default_factory=Chamber)
     name: str = "scene"
     index: int = -1
+    open_fog: bool = False
+    sky: bool = False
+    interreflection: bool = False
 
     @property
     def surfaces(self) -> List[Primitive]:
@@ -485,11 +525,85 @@ _SCENES = [_scene_0, _scene_1, _scene_2, _scene_3, _scene_4, _scene_5, _scene_6,
 N_SCENES = len(_SCENES)
 
 
-def make_scene(index: int) -> Scene:
+# -- open scenes ---------------------------------------------------------------------------
+#: corridor interior [m] in the optical frame: 2.0 m wide, 2.2 m high (ceiling 1.2 m above the
+#: camera, floor 1.0 m below), back wall at 8 m; the camera looks down its centre line
+CORRIDOR_X = (-1.0, 1.0)
+CORRIDOR_Y = (-1.2, 1.0)
+CORRIDOR_LENGTH_M = 8.0
+#: road: camera height above the ground [m] and how far the ground goes [m]
+ROAD_CAMERA_HEIGHT_M = 0.8
+ROAD_LENGTH_M = 30.0
+
+
+def _corridor():
+    """Painted walls (0.55), a light ceiling (0.70), a grey floor (0.30); objects 1.5-8 m:
+    a crate, a ball, a person, a cabinet, a pillar, a door frame board and the back wall (an
+    object, so that its pixels count as objects)."""
+    fl = CORRIDOR_Y[1]
+
+    def on_floor(x, z, half, **kw):
+        return Box(center=(x, fl - half[1], z), half_size=half, **kw)
+    objs = [
+        on_floor(-0.45, 1.6, (0.25, 0.25, 0.2), yaw_deg=15, reflectance=0.5, name="crate"),
+        Sphere((0.45, fl - 0.2, 2.3), 0.2, reflectance=0.7, name="ball"),
+        on_floor(0.1, 3.2, (0.22, 0.6, 0.12), yaw_deg=-10, reflectance=0.4, name="person body"),
+        Sphere((0.1, fl - 1.32, 3.2), 0.11, reflectance=0.45, name="person head"),
+        on_floor(-0.7, 4.6, (0.28, 0.9, 0.3), reflectance=0.6, name="cabinet"),
+        on_floor(0.78, 6.0, (0.2, 1.1, 0.2), reflectance=0.5, name="pillar"),
+        Rect((-0.3, 0.1, 7.0), (0.25, 0.35), yaw_deg=20, reflectance=0.8, name="sign board"),
+        Rect((0.0, 0.5 * (CORRIDOR_Y[0] + CORRIDOR_Y[1]), CORRIDOR_LENGTH_M),
+             (0.5 * (CORRIDOR_X[1] - CORRIDOR_X[0]), 0.5 * (CORRIDOR_Y[1] - CORRIDOR_Y[0])),
+             reflectance=0.6, name="back wall"),
+    ]
+    # the enclosure's own back face lies just behind the back wall: rays through its very
+    # edge still end on a surface
+    walls = Chamber(x=CORRIDOR_X, y=CORRIDOR_Y, z=(0.0, CORRIDOR_LENGTH_M + 0.01), walls=0.55,
+                    floor=0.30, ceiling=0.70, back=0.6, name="corridor")
+    return Scene(objects=objs, chamber=walls, name="corridor", index=10, open_fog=True,
+                 interreflection=True)
+
+
+def _road():
+    """Asphalt (0.15) to 30 m and the sky; objects 2-12 m: a cone, a cyclist, a pedestrian,
+    a post, a car, a sign and a van."""
+    h = ROAD_CAMERA_HEIGHT_M
+
+    def on_ground(x, z, half, **kw):
+        return Box(center=(x, h - half[1], z), half_size=half, **kw)
+    objs = [
+        on_ground(0.6, 2.4, (0.15, 0.35, 0.15), yaw_deg=45, reflectance=0.6, name="cone"),
+        on_ground(-1.2, 4.0, (0.3, 0.8, 0.9), yaw_deg=5, reflectance=0.35, name="cyclist"),
+        on_ground(1.4, 5.5, (0.25, 0.85, 0.15), reflectance=0.4, name="pedestrian"),
+        Sphere((1.4, h - 1.82, 5.5), 0.12, reflectance=0.45, name="pedestrian head"),
+        on_ground(-2.6, 7.0, (0.06, 1.5, 0.06), reflectance=0.5, name="post"),
+        on_ground(0.4, 9.0, (0.9, 0.75, 2.1), yaw_deg=-8, reflectance=0.5, name="car"),
+        Rect((3.0, h - 2.2, 10.5), (0.4, 0.3), yaw_deg=-15, reflectance=0.85, name="sign"),
+        on_ground(-2.2, 12.0, (1.0, 1.2, 2.5), yaw_deg=3, reflectance=0.6, name="van"),
+    ]
+    return Scene(objects=objs, chamber=Ground(height_m=h, length_m=ROAD_LENGTH_M), name="road",
+                 index=11, open_fog=True, sky=True)
+
+
+#: the open scenes by name (``make_scene(name)``); their indices follow the chamber's
+OPEN_SCENES = {"corridor": _corridor, "road": _road}
+
+
+def make_scene(index) -> Scene:
     """Scene ``index`` (0 .. N_SCENES-1): objects at 0.4-0.95 m in the chamber, with varied
     shapes (boards, boxes, spheres, poles), reflectances (0.06-0.92) and depth edges.
-    Index N_SCENES-1 is the empty chamber."""
-    index = int(index)
+    Index N_SCENES-1 is the empty chamber. A name of :data:`OPEN_SCENES` ("corridor",
+    "road", also as a string of their index 10 / 11) gives an open scene."""
+    if isinstance(index, str) and index.strip().lower() in OPEN_SCENES:
+        return OPEN_SCENES[index.strip().lower()]()
+    try:
+        index = int(index)
+    except ValueError:
+        raise ValueError(f"scene: expected an index 0..{N_SCENES - 1} or one of "
+                         f"{', '.join(OPEN_SCENES)}, got {index!r}") from None
+    for make in OPEN_SCENES.values():
+        if make().index == index:
+            return make()
     if not 0 <= index < N_SCENES:
         raise ValueError(f"scene: index must be in 0..{N_SCENES - 1}, got {index}")
     name, objs, chamber_kw = _SCENES[index]()

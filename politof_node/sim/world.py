@@ -24,6 +24,13 @@ Radiometry (all rates in electrons per second per tap, "e-/s"):
   mean cross-polarized target offset without fog; it enters the offset only (no modulation)
   and does not depend on the fog. Dark current (51 ke-/s) adds to the offset too.
 
+Open scenes (a corridor, a road: :data:`politof_node.sim.geometry.OPEN_SCENES`): the fog
+starts at the camera's window and has no back wall, so both legs of every path lie in it
+whole and the backscatter integral ends at each surface (or, for the sky, where no light
+returns). A scene with ``interreflection`` adds one bounce of light off its enclosure's
+faces to the unpolarized target light (:mod:`politof_node.sim.bounce`); the direct return
+alone stays available (:meth:`World.direct_phasor`, :meth:`World.truth`).
+
 Taps: ``I_k = tint * (s + a*cos(phi - theta_k))`` electrons, with ``s`` the sum of all offsets
 above, ``a*exp(1j*phi)`` the sum of the phasors (each ``k0(f)`` times its offset, with its own
 phase), then :meth:`SensorModel.digitize` (noise, full well, 12 bits).
@@ -34,6 +41,7 @@ import math
 import threading
 from collections import OrderedDict
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Dict, List, Optional, Sequence, Union
 
 import numpy as np
@@ -41,8 +49,9 @@ import numpy as np
 from .. import kernels
 from ..capture import Capture
 from ..parse import parse_bool
-from ..units import phase_rad_from_path_m
-from .fog import FOGS, Fog, backscatter, fog_length
+from ..units import phase_rad_from_path_m, radians_per_metre
+from .fog import (FOGS, VISIBILITIES_M, VISIBILITY_CONTRAST, Fog, backscatter, fog_length,
+                  open_fog_range)
 from .geometry import Camera, Scene, cast, make_scene, occluded
 from .sensor import SensorModel
 
@@ -138,28 +147,34 @@ class ExpectedPhasors:
         return s.astype(np.float32), z.astype(np.complex64)
 
 
-def _as_fog(fog) -> Fog:
-    if fog is None:
-        return Fog.named("none")
+def _as_fog(fog, open_fog: bool = False) -> Fog:
+    """A :class:`Fog` from a Fog, a name of :data:`FOGS` or :data:`VISIBILITIES_M`, or a
+    sigma_t [1/m]; in an open scene (``open_fog``) names and numbers give an open fog."""
     if isinstance(fog, Fog):
         return fog
+    make = Fog.open if open_fog else (lambda sigma_t, name: Fog(sigma_t=sigma_t, name=name))
+    if fog is None:
+        return make(0.0, "clear" if open_fog else "none")
     if isinstance(fog, str):
+        if fog in VISIBILITIES_M:
+            v = Fog.visibility(fog)
+            return v if open_fog else make(v.sigma_t, fog)
+        if fog in FOGS:
+            return Fog.named(fog) if not open_fog else make(FOGS[fog], fog)
         try:
-            return Fog.named(fog)
+            return make(float(fog), f"sigma_t={float(fog):g}")
         except ValueError:
-            try:
-                return Fog(sigma_t=float(fog), name=f"sigma_t={float(fog):g}")
-            except ValueError:
-                raise ValueError(f"fog: unknown density {fog!r}; known: "
-                                 f"{', '.join(FOGS)}, or a sigma_t in 1/m") from None
-    return Fog(sigma_t=float(fog), name=f"sigma_t={float(fog):g}")
+            raise ValueError(f"fog: unknown density {fog!r}; known: {', '.join(FOGS)}, "
+                             f"{', '.join(VISIBILITIES_M)}, or a sigma_t in 1/m") from None
+    return make(float(fog), f"sigma_t={float(fog):g}")
 
 
 class World:
     """A scene in the fog chamber, seen by the polarimetric iToF camera.
 
-    ``scene``: a :class:`Scene` or an index for :func:`make_scene`; ``fog``: a :class:`Fog`, a
-    name of :data:`FOGS` or a sigma_t [1/m]; ``camera``: a :class:`Camera` (default 640x480);
+    ``scene``: a :class:`Scene`, or an index or open-scene name for :func:`make_scene`;
+    ``fog``: a :class:`Fog`, a name of :data:`FOGS` or :data:`~.fog.VISIBILITIES_M`, or a
+    sigma_t [1/m] (an open fog in an open scene); ``camera``: a :class:`Camera` (default 640x480);
     ``sensor``: a :class:`SensorModel`; ``seed``: seeds the world's numpy Generator, used for
     the noise of every render that is not given its own ``rng`` (so a new World with the same
     seed reproduces the same sequence of frames).
@@ -178,8 +193,8 @@ class World:
                  source_constant: Optional[float] = None,
                  polarizer_leak: float = DEFAULT_POLARIZER_LEAK, shadows: bool = True,
                  nodes_per_m: float = 30.0, n_min: int = 16, n_max: int = 400):
-        self.scene = scene if isinstance(scene, Scene) else make_scene(int(scene))
-        self.fog = _as_fog(fog)
+        self.scene = scene if isinstance(scene, Scene) else make_scene(scene)
+        self.fog = _as_fog(fog, self.scene.open_fog)
         self.camera = camera if camera is not None else Camera.default()
         self.sensor = sensor if sensor is not None else SensorModel()
         self.seed = int(seed)
@@ -218,7 +233,7 @@ class World:
             raise ValueError(f"World.from_params: unknown parameter(s) {', '.join(unknown)}; "
                              f"known: scene, fog, width, height, seed, noise, "
                              f"{', '.join(sorted(known))}")
-        f = _as_fog(fog)
+        f = _as_fog(fog, make_scene(scene).open_fog)
         fog_kw = {}
         if "sigma_t" in options and float(options["sigma_t"]) != f.sigma_t:
             fog_kw["sigma_t"] = float(options["sigma_t"])
@@ -252,7 +267,7 @@ class World:
                 world_kw[k] = float(options[k])
         if "shadows" in options:
             world_kw["shadows"] = parse_bool(options["shadows"])
-        return cls(int(scene), f, camera, SensorModel(**sensor_kw), int(seed), **world_kw)
+        return cls(scene, f, camera, SensorModel(**sensor_kw), int(seed), **world_kw)
 
     def _build(self):
         cam = self.camera
@@ -260,7 +275,8 @@ class World:
         rays = cam.rays()
         v = rays.reshape(-1, 3)
         hits = cast(self.scene, np.zeros(3), v)
-        if not np.all(np.isfinite(hits.t)):
+        hit = np.isfinite(hits.t)
+        if not self.scene.sky and not np.all(hit):
             raise ValueError("some pixel rays hit no surface: the field of view leaves the "
                              "chamber")
         b = cam.light_offset_m
@@ -268,7 +284,7 @@ class World:
         d = b - P
         ds = np.linalg.norm(d, axis=1)
         cos_i = np.einsum("ij,ij->i", hits.normal, d) / ds
-        lit = cos_i > 0
+        lit = (cos_i > 0) & hit
         if self.shadows:
             lit &= ~occluded(self.scene, P, hits.normal, b)
         emit = np.clip(-d[:, 2] / ds, 0.0, 1.0) ** cam.emission_cos_power
@@ -277,7 +293,8 @@ class World:
         s0 = np.where(lit, self.source_constant * emit * np.maximum(cos_i, 0.0) / ds ** 2
                       * hits.reflectance / np.pi * vign, 0.0)
         fog = self.fog
-        l_fog = (fog_length(P, np.zeros(3), fog.z_start_m, fog.z_end_m, dist=hits.t)
+        t_hit = np.where(hit, hits.t, 0.0)              # sky: no surface, no target light
+        l_fog = (fog_length(P, np.zeros(3), fog.z_start_m, fog.z_end_m, dist=t_hit)
                  + fog_length(P, b, fog.z_start_m, fog.z_end_m, dist=ds))
         sT = s0 * np.exp(-fog.sigma_t * l_fog)
         self._rays = rays
@@ -285,7 +302,7 @@ class World:
         self._vign = vign
         self._lit = lit.reshape(H, W)
         self._range = hits.t.reshape(H, W)
-        self._path = (hits.t + ds).reshape(H, W)
+        self._path = np.where(hit, hits.t + ds, np.inf).reshape(H, W)
         self._s_target_pol = (sT * hits.dop).reshape(H, W)
         self._s_target_unpol = (sT * (1.0 - hits.dop)).reshape(H, W)
         self._l_fog = l_fog.reshape(H, W)
@@ -384,6 +401,9 @@ class World:
         v = self._rays.reshape(-1, 3)
         fog = self.fog
         r_a = self._r_fog_start.ravel()
+        if fog.is_open:                 # to each surface, or (sky) as far as light returns
+            far = open_fog_range(fog.sigma_t) if fog.sigma_t > 0 else 0.0
+            return freqs, v, r_a, np.minimum(self._range.ravel(), far)
         r_end = fog.z_end_m / v[:, 2]
         r_b = np.minimum(self._range.ravel(), r_end) if fog.truncate_at_surface else r_end
         return freqs, v, r_a, r_b
@@ -406,19 +426,53 @@ class World:
             self._bs_offsets = ((bs.s_pol * scale).reshape(H, W).astype(np.float32),
                                 (bs.s_unpol * scale).reshape(H, W).astype(np.float32))
         s_bp, s_bu = self._bs_offsets
+        ind = self._indirect(freqs)
         for j, f in enumerate(freqs):
             k0 = self.sensor.k0(f)
-            e_t = np.exp(1j * phase_rad_from_path_m(self._path, f))
+            e_t = self._direct_phase(f)
+            s_tu, z_tu = self._s_target_unpol, k0 * self._s_target_unpol * e_t
+            if ind is not None:         # interreflected light: unpolarized, its own delay
+                s_tu, z_tu = s_tu + ind[0], z_tu + k0 * ind[1][j]
             self._phasors[f] = ExpectedPhasors(
                 fmod_hz=f, k0=k0,
                 s_target_pol=self._s_target_pol.astype(np.float32),
-                s_target_unpol=self._s_target_unpol.astype(np.float32),
+                s_target_unpol=s_tu.astype(np.float32),
                 z_target_pol=(k0 * self._s_target_pol * e_t).astype(np.complex64),
-                z_target_unpol=(k0 * self._s_target_unpol * e_t).astype(np.complex64),
+                z_target_unpol=z_tu.astype(np.complex64),
                 s_bs_pol=s_bp, s_bs_unpol=s_bu,
                 z_bs_pol=(k0 * scale * bs.z_pol[j]).reshape(H, W).astype(np.complex64),
                 z_bs_unpol=(k0 * scale * bs.z_unpol[j]).reshape(H, W).astype(np.complex64),
                 ambient=self._ambient, dark_e_per_s=float(self.sensor.dark_current_e_per_s))
+
+    def _direct_phase(self, fmod_hz: float) -> np.ndarray:
+        """(H, W) complex ``exp(1j*phi)`` of the direct path at ``fmod_hz`` [Hz] (1 where
+        the pixel sees the sky)."""
+        path = np.where(np.isfinite(self._path), self._path, 0.0)
+        return np.exp(1j * phase_rad_from_path_m(path, fmod_hz))
+
+    def _indirect(self, freqs: Sequence[float]):
+        """The interreflected light of a scene that has it, else None: offset (H, W)
+        [e-/s per tap, before the polarizer] and its phasors without k0 (F, H, W) complex
+        at ``freqs`` (:mod:`politof_node.sim.bounce`)."""
+        if not self.scene.interreflection:
+            return None
+        from .bounce import chamber_patches, indirect_irradiance, lit_patches
+        H, W = self.shape
+        fog, cam, h = self.fog, self.camera, self._hits
+        patches = chamber_patches(self.scene.chamber)
+        rad, leg = lit_patches(self.scene, patches, cam.light_offset_m, fog,
+                               self.source_constant, cam.emission_cos_power)
+        hit = np.isfinite(h.t)
+        E, Z = indirect_irradiance(h.point, np.where(hit[:, None], h.normal, 0.0), patches,
+                                   rad, leg, fog, freqs)
+        t = np.where(hit, h.t, 0.0)
+        l_cam = fog_length(h.point, np.zeros(3), fog.z_start_m, fog.z_end_m, dist=t)
+        to_px = np.where(hit, h.reflectance / np.pi * self._vign
+                         * np.exp(-fog.sigma_t * l_cam), 0.0)
+        cam_leg = np.exp(1j * radians_per_metre(np.asarray(freqs))[:, None] * t[None, :])
+        s = (E * to_px).reshape(H, W)
+        z = (Z * to_px * cam_leg).reshape(len(freqs), H, W)
+        return s, z
 
     def _at_angle(self, angle_deg: float, fmod_hz: float):
         """(s, z.real, z.imag) float32 images [e-/s per tap] behind the polarizer (cached)."""
@@ -585,7 +639,99 @@ class World:
                        "read_noise_e": sen.read_noise_e,
                        "dark_current_e_per_s": sen.dark_current_e_per_s,
                        "full_well_e": sen.full_well_e, "adc_bits": sen.adc_bits},
-        }
+        } | (self._open_metadata() if self.scene.open_fog or fog.is_open else {})
+
+    def _open_metadata(self) -> dict:
+        """What an open scene's capture adds to :meth:`metadata`: the fog without back wall
+        (``fog_end`` null, as config/calibration.yaml writes it), the visibility [m] and the
+        interreflection; the chamber's captures keep their metadata as it was."""
+        fog = self.fog
+        return {"fog_end": None if fog.is_open else {"kind": "plane", "value_m": fog.z_end_m},
+                "visibility_m": (VISIBILITY_CONTRAST / fog.sigma_t if fog.sigma_t > 0
+                                 else None),
+                "interreflection": bool(self.scene.interreflection), "sky": self.scene.sky}
+
+    # -- ground truth of the direct return -----------------------------------------------------
+    def direct_phasor(self, fmod_hz: float, angle_deg: float = 90.0) -> np.ndarray:
+        """(H, W) complex128 [e-/s per tap]: the direct return alone (single bounce,
+        attenuated on both legs, k0 applied) behind the detector polarizer at ``angle_deg``;
+        no backscatter, interreflection or ambient light."""
+        th = math.radians(float(angle_deg))
+        leak = self.polarizer_leak
+        tp = math.cos(th) ** 2 + leak * math.sin(th) ** 2
+        tu = 0.5 * (1.0 + leak)
+        s = tp * self._s_target_pol + tu * self._s_target_unpol
+        return self.sensor.k0(fmod_hz) * s * self._direct_phase(fmod_hz)
+
+    def truth(self, fmod_hz=80e6, angle_deg: float = 90.0,
+              tint_s: Optional[float] = None) -> "GroundTruth":
+        """The ground truth a range benchmark needs (:class:`GroundTruth`) at the
+        frequencies ``fmod_hz`` (one or a list [Hz]) and the polarizer ``angle_deg``."""
+        freqs = [float(f) for f in np.atleast_1d(fmod_hz)]
+        self._compute_frequencies(freqs)
+        tint = float(self.sensor.tint_s if tint_s is None else tint_s)
+        g = self.sensor.conversion_gain_dn_per_e
+        amp, noise = [], []
+        for f in freqs:
+            amp.append(np.abs(self.direct_phasor(f, angle_deg)) * tint * g)
+            s, _ = self.expected_phasors(f).at_angle(angle_deg, self.polarizer_leak)
+            noise.append(self.sensor.tap_std_dn(np.asarray(s, np.float64) * tint))
+        H, W = self.shape
+        sid = self._hits.surface.reshape(H, W)
+        depth = (self._range * self._rays[..., 2]).astype(np.float32)
+        depth[~np.isfinite(depth)] = np.nan
+        return GroundTruth(fmod_hz=np.asarray(freqs), angle_deg=float(angle_deg),
+                           range_m=self.range_gt, depth_m=depth, lit=self._lit.copy(),
+                           surface_id=sid.astype(np.int16), object_mask=sid >= 1,
+                           direct_amplitude_dn=np.stack(amp).astype(np.float32),
+                           tap_noise_dn=np.stack(noise).astype(np.float32))
+
+
+@dataclass
+class GroundTruth:
+    """Per-pixel truth of a world beyond the capture's ``depth_gt``, at F frequencies.
+
+    - ``range_m`` (H, W) float32: range along the pixel ray to the surface [m], inf = sky
+    - ``depth_m`` (H, W) float32: geometric depth along the optical axis [m] of every surface,
+      lit or not (NaN = sky)
+    - ``lit`` (H, W) bool: the source lights the surface (``depth_gt`` is finite there)
+    - ``surface_id`` (H, W) int16: index into ``Scene.surfaces`` (0 the enclosure: walls,
+      floor, ceiling, ground; >= 1 the objects; -1 the sky)
+    - ``object_mask`` (H, W) bool: the pixel sees an object (``surface_id >= 1``)
+    - ``direct_amplitude_dn`` (F, H, W) float32: amplitude ``a`` [DN] of the direct return
+      alone (attenuated, behind the polarizer at ``angle_deg``), per frequency
+    - ``tap_noise_dn`` (F, H, W) float32: temporal standard deviation [DN] of one tap of that
+      frame (shot noise of all its light, read noise, rounding)
+    """
+
+    fmod_hz: np.ndarray
+    angle_deg: float
+    range_m: np.ndarray
+    depth_m: np.ndarray
+    lit: np.ndarray
+    surface_id: np.ndarray
+    object_mask: np.ndarray
+    direct_amplitude_dn: np.ndarray
+    tap_noise_dn: np.ndarray
+
+    def direct_visible(self, n_sigma: float = 3.0) -> np.ndarray:
+        """(F, H, W) bool: the direct return's amplitude is above ``n_sigma`` tap noise."""
+        return self.direct_amplitude_dn > n_sigma * self.tap_noise_dn
+
+    def save(self, path) -> Path:
+        """Write the truth as a ``.npz`` of its fields."""
+        p = Path(path)
+        p.parent.mkdir(parents=True, exist_ok=True)
+        np.savez_compressed(p, **{k: np.asarray(v) for k, v in self.__dict__.items()})
+        return p
+
+    @classmethod
+    def load(cls, path) -> "GroundTruth":
+        """Read a truth written by :meth:`save`."""
+        with np.load(path, allow_pickle=False) as z:
+            kw = {k: z[k] for k in z.files}
+        kw["angle_deg"] = float(kw["angle_deg"])
+        return cls(**kw)
 
 
 def simulate(scene=0, fog="thick", width=640, height=480, angles_deg=(90.0, 0.0), fmod_hz=80e6,
