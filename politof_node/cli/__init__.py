@@ -2,6 +2,7 @@
 
     politof simulate --scene 2 --fog thick --out cap.npz
     politof simulate-set --out data/eval
+    politof simulate-range --out data/range      (corridor and road, visibilities 15/8/4 m)
     politof process cap.npz --out out/ [--config calibration.yaml] [--method polarimetric]
     politof evaluate data/eval --out out/eval [--methods polarimetric,cross]
     politof bench
@@ -48,6 +49,11 @@ def _simulate_one(scene: int, fog: str, size, angles, fmods, seed: int, noise: b
                     fmod_hz=f, seed=seed, noise=noise)
 
 
+def _scene_arg(text: str):
+    """A chamber scene index or an open scene's name."""
+    return int(text) if text.strip().lstrip("-").isdigit() else text.strip()
+
+
 def cmd_simulate(a) -> int:
     cap = _simulate_one(a.scene, a.fog, a.size, a.angles, a.fmod, a.seed, not a.no_noise)
     p = save_capture(a.out, cap)
@@ -63,6 +69,22 @@ def cmd_simulate_set(a) -> int:
         cap = _simulate_one(s, f, a.size, a.angles, a.fmod, a.seed + 1000 * s, not a.no_noise)
         save_capture(out / f"scene{s:02d}_{f}.npz", cap)
     print(f"wrote {len(jobs)} captures to {out}")
+    return 0
+
+
+def cmd_simulate_range(a) -> int:
+    from ..frequencies import frequency_set_mhz
+    from ..sim.geometry import OPEN_SCENES
+    from ..sim.rangeset import write_range_set
+    for s in a.scenes:
+        if s not in OPEN_SCENES:
+            raise ValueError(f"scene: {s!r} is not an open scene; known: {', '.join(OPEN_SCENES)}")
+    frequency_set_mhz(a.fmod)
+    jobs = len(a.scenes) * len(a.fogs)
+    paths = write_range_set(a.out, a.scenes, a.fogs, a.size, a.fmod, a.angles, a.seed,
+                            not a.no_noise, progress=lambda j: _progress(j, desc="simulate",
+                                                                         unit="capture"))
+    print(f"wrote {len(paths)} of {jobs} captures to {a.out} (ground truth in {a.out}/truth)")
     return 0
 
 
@@ -252,7 +274,9 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--no-noise", action="store_true", help="noiseless sensor")
 
     p = sub.add_parser("simulate", help="simulate one foggy capture with ground truth")
-    p.add_argument("--scene", type=int, default=0)
+    p.add_argument("--scene", type=_scene_arg, default=0,
+                   help="chamber scene 0-9, or corridor / road (open fog: --fog clear, vis15, "
+                        "vis8, vis4 or a sigma_t)")
     p.add_argument("--fog", default="thick")
     p.add_argument("--out", required=True)
     sim_args(p)
@@ -264,6 +288,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--fogs", type=lambda s: s.split(","), default=list(DEFAULT_FOGS))
     sim_args(p)
     p.set_defaults(fn=cmd_simulate_set)
+
+    p = sub.add_parser("simulate-range", help="simulate the open scenes (corridor, road) at "
+                                              "visibilities, multi-frequency, with ground truth")
+    p.add_argument("--out", required=True)
+    p.add_argument("--scenes", type=lambda s: s.split(","), default=["corridor", "road"])
+    p.add_argument("--fogs", type=lambda s: s.split(","), default=["clear", "vis15", "vis8", "vis4"])
+    sim_args(p)
+    p.set_defaults(fn=cmd_simulate_range, size=(320, 240), fmod=[80e6, 60e6, 50e6])
 
     p = sub.add_parser("process", help="run a method on a capture, write depth/confidence/cloud")
     p.add_argument("capture")

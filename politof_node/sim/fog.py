@@ -45,7 +45,9 @@ the defaults agree to 1e-11 (offsets and phasors, relative) for sigma_t from 0.3
 truncation modes. An open fog starts a few centimetres from the lens, where the source's cone
 first enters the pixel's view: the integrand rises from 0 to its peak within ~0.1 m and then
 falls as 1/r^2 over tens of metres, so there each ray's span is cut at the fixed ranges
-:data:`OPEN_FOG_BREAKS_M` and every piece gets its own Gauss-Legendre rule.
+:data:`OPEN_FOG_BREAKS_M` and every piece gets its own Gauss-Legendre rule, with
+:data:`OPEN_FOG_NODES_PER_M` (10/m, at least 8 per piece: the integrand is smooth within a
+piece; against 12x the nodes the relative error is 4e-10).
 
 Not modelled: multiple scattering (its depolarizing effect is what the DoP law stands for, its
 intensity is not added), forward-scattered light around the target, fog shadows of objects
@@ -72,6 +74,11 @@ OPEN_FOG_OPTICAL_DEPTH = 30.0
 #: ranges [m] at which an open fog's integral is cut into pieces (each its own quadrature)
 OPEN_FOG_BREAKS_M = (0.06, 0.15, 0.35, 0.8, 1.6, 3.0, 5.0, 8.0, 12.0, 18.0, 27.0, 40.0, 60.0,
                      90.0)
+
+#: an open fog's quadrature: nodes per metre and per piece at least (relative error 4e-10
+#: against 12x the nodes at 80-100 MHz, visibility 4-15 m, sky pixels to 58 m)
+OPEN_FOG_NODES_PER_M = 10.0
+OPEN_FOG_N_MIN = 8
 
 #: Koschmieder's constant: meteorological visibility V [m] = VISIBILITY_CONTRAST / sigma_t
 VISIBILITY_CONTRAST = 3.912

@@ -50,8 +50,8 @@ from .. import kernels
 from ..capture import Capture
 from ..parse import parse_bool
 from ..units import phase_rad_from_path_m, radians_per_metre
-from .fog import (FOGS, VISIBILITIES_M, VISIBILITY_CONTRAST, Fog, backscatter, fog_length,
-                  open_fog_range)
+from .fog import (FOGS, OPEN_FOG_N_MIN, OPEN_FOG_NODES_PER_M, VISIBILITIES_M,
+                  VISIBILITY_CONTRAST, Fog, backscatter, fog_length, open_fog_range)
 from .geometry import Camera, Scene, cast, make_scene, occluded
 from .sensor import SensorModel
 
@@ -75,12 +75,14 @@ def _cross_transmission(dop: float, leak: float) -> float:
 
 
 def design_source_constant(sensor: Optional[SensorModel] = None, camera: Optional[Camera] = None,
-                           leak: float = DEFAULT_POLARIZER_LEAK) -> float:
-    """Source constant C [e- m^2/s] of the design point (see DESIGN_PEAK_FULL_WELL_FRACTION)."""
+                           leak: float = DEFAULT_POLARIZER_LEAK,
+                           distance_m: float = 0.6) -> float:
+    """Source constant C [e- m^2/s] of the design point (see DESIGN_PEAK_FULL_WELL_FRACTION)
+    with the target at ``distance_m`` [m] on the optical axis."""
     sensor = sensor or SensorModel()
     b = (camera.light_offset_m if camera is not None else np.array([-0.04, 0.0, 0.0]))
     m = camera.emission_cos_power if camera is not None else 3.0
-    P = np.array([0.0, 0.0, 0.6])
+    P = np.array([0.0, 0.0, float(distance_m)])
     d = P - b
     ds = float(np.linalg.norm(d))
     per_c = (d[2] / ds) ** m * (d[2] / ds) / ds ** 2 * 0.5 / np.pi   # emit * cos_i / d^2 * rho/pi
@@ -91,6 +93,11 @@ def design_source_constant(sensor: Optional[SensorModel] = None, camera: Optiona
 
 #: the source constant used unless a World is given another one [e- m^2/s]
 DEFAULT_SOURCE_CONSTANT = design_source_constant()
+
+#: the open scenes' source (a robot's camera lights metres, not a 70 cm chamber): the design
+#: point's target at 1.0 m, 2.8x the chamber's; a brighter one saturates the parallel frame's
+#: backscatter in 4 m visibility (with this one ~10 % of its pixels reach the full well there)
+OPEN_SCENE_SOURCE_CONSTANT = design_source_constant(distance_m=1.0)
 
 
 @dataclass
@@ -180,8 +187,10 @@ class World:
     seed reproduces the same sequence of frames).
 
     Keyword options: ``ambient_fraction`` (0.04), ``source_constant`` [e- m^2/s]
-    (default :data:`DEFAULT_SOURCE_CONSTANT`), ``polarizer_leak`` (1e-3), ``shadows`` (True),
-    and the backscatter quadrature ``nodes_per_m`` (30), ``n_min`` (16), ``n_max`` (400).
+    (default :data:`DEFAULT_SOURCE_CONSTANT`, :data:`OPEN_SCENE_SOURCE_CONSTANT` in an open
+    scene), ``polarizer_leak`` (1e-3), ``shadows`` (True),
+    and the backscatter quadrature ``nodes_per_m`` (30; an open fog 10), ``n_min`` (16; 8),
+    ``n_max`` (400).
 
     Geometry is cast at construction; backscatter is integrated on first use of a frequency and
     cached (:meth:`expected_phasors`), so rendering frames is cheap afterwards.
@@ -192,7 +201,8 @@ class World:
                  seed: int = 0, *, ambient_fraction: float = DEFAULT_AMBIENT_FRACTION,
                  source_constant: Optional[float] = None,
                  polarizer_leak: float = DEFAULT_POLARIZER_LEAK, shadows: bool = True,
-                 nodes_per_m: float = 30.0, n_min: int = 16, n_max: int = 400):
+                 nodes_per_m: Optional[float] = None, n_min: Optional[int] = None,
+                 n_max: int = 400):
         self.scene = scene if isinstance(scene, Scene) else make_scene(scene)
         self.fog = _as_fog(fog, self.scene.open_fog)
         self.camera = camera if camera is not None else Camera.default()
@@ -200,10 +210,17 @@ class World:
         self.seed = int(seed)
         self.rng = np.random.default_rng(self.seed)
         self.ambient_fraction = float(ambient_fraction)
-        self.source_constant = float(DEFAULT_SOURCE_CONSTANT if source_constant is None
-                                     else source_constant)
+        if source_constant is None:
+            source_constant = (OPEN_SCENE_SOURCE_CONSTANT if self.scene.open_fog
+                               else DEFAULT_SOURCE_CONSTANT)
+        self.source_constant = float(source_constant)
         self.polarizer_leak = float(polarizer_leak)
         self.shadows = bool(shadows)
+        is_open = self.fog.is_open
+        if nodes_per_m is None:
+            nodes_per_m = OPEN_FOG_NODES_PER_M if is_open else 30.0
+        if n_min is None:
+            n_min = OPEN_FOG_N_MIN if is_open else 16
         self.quadrature = dict(nodes_per_m=float(nodes_per_m), n_min=int(n_min),
                                n_max=int(n_max))
         self._phasors: Dict[float, ExpectedPhasors] = {}
