@@ -1,6 +1,8 @@
 # driver_node parameters (politof_node/ros/driver_node.py lists them all).  The launch files
 # set the device URLs, camera name, mode and angles; these are the remaining defaults.
-fmod_hz: 80000000.0          # modulation frequency [Hz] (4-100 MHz, 1 MHz steps)
+frequencies_hz: [80000000.0, 60000000.0, 50000000.0]  # frequency set of a depth frame [Hz]:
+                             # 2-4 captured in turn at each polarizer state (15 m unambiguous)
+fmod_hz: 0.0                 # > 0: a single modulation frequency [Hz] instead of the set
 integration_time_us: 300.0   # integration time per phase [us]
 sensor_frame_rate_hz: 30.0   # sensor frame rate [Hz]; continuous mode streams at this rate
 output_mode: raw_a           # raw_a or raw_b: the estimator needs the offset (not A-B)

@@ -51,7 +51,10 @@
   <arg name="mode" default="pair"/>
   <arg name="angles_deg" default="[90.0, 0.0]"/>
   <arg name="parallel_every_s" default="5.0"/>
-  <arg name="fmod_hz" default="80000000.0"/>
+  <!-- frequency set of a depth frame [Hz] (2-4, captured in turn at each polarizer state);
+       fmod_hz > 0: a single frequency instead -->
+  <arg name="frequencies_hz" default="[80000000.0, 60000000.0, 50000000.0]"/>
+  <arg name="fmod_hz" default="0.0"/>
   <arg name="integration_time_us" default="300.0"/>
   <!-- capture rate limit [Hz]; 0 = as fast as the devices go -->
   <arg name="rate_hz" default="0.0"/>
@@ -115,6 +118,7 @@
       <rosparam param="angles_deg" subst_value="true">$(arg angles_deg)</rosparam>
       <param name="parallel_every_s" value="$(arg parallel_every_s)"/>
       <param name="fmod_hz" value="$(arg fmod_hz)"/>
+      <rosparam param="frequencies_hz" subst_value="true">$(arg frequencies_hz)</rosparam>
       <param name="integration_time_us" value="$(arg integration_time_us)"/>
       <param name="binning" value="$(arg binning)"/>
       <param name="rate_hz" value="$(arg rate_hz)"/>

@@ -22,6 +22,9 @@
   <arg name="mode" default="pair"/>
   <arg name="angles_deg" default="[90.0, 0.0]"/>
   <arg name="parallel_every_s" default="5.0"/>
+  <!-- frequency set [Hz] of a depth frame; fmod_hz > 0: a single frequency instead -->
+  <arg name="frequencies_hz" default="[80000000.0, 60000000.0, 50000000.0]"/>
+  <arg name="fmod_hz" default="0.0"/>
   <!-- capture rate limit [Hz]; 0 = as fast as the emulated devices go -->
   <arg name="rate_hz" default="0.0"/>
   <!-- depth method (polarimetric or a baseline) -->
@@ -49,6 +52,8 @@
     <arg name="mode" value="$(arg mode)"/>
     <arg name="angles_deg" value="$(arg angles_deg)"/>
     <arg name="parallel_every_s" value="$(arg parallel_every_s)"/>
+    <arg name="frequencies_hz" value="$(arg frequencies_hz)"/>
+    <arg name="fmod_hz" value="$(arg fmod_hz)"/>
     <arg name="rate_hz" value="$(arg rate_hz)"/>
     <arg name="method" value="$(arg method)"/>
     <arg name="cloud" value="$(arg cloud)"/>

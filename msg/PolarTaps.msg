@@ -23,6 +23,13 @@ float64 stage_zero_deg
 float64 fmod_hz
 float64 integration_time_s
 
+# Place of this capture in its frequency set: a depth frame is frequency_count captures
+# (2-4; 1 for a single-frequency capture) at the same polarizer state, taken one after the
+# other at frequency_index 0, 1, ... (the driver's frequencies_hz in order).  A count of 0
+# (a message from before these fields) means a single frequency.
+uint8 frequency_index
+uint8 frequency_count
+
 # Reference phase shift theta [deg] of each entry of taps, in the order of taps (the
 # sensor's capture order), in the convention I = s + a*cos(phi - theta) of docs/METHOD.md
 # section 1, i.e. after the sensor's MODREF is applied: the MLX75027's reset order

@@ -20,6 +20,7 @@ WAIT_S = 60.0       # generous: the machine is shared; no assertion is about tim
 
 def rig_config(name, **kw):
     kw.setdefault("settle_s", 0.0)
+    kw.setdefault("fmod_hz", 80e6)          # the schedules below: one frequency per shot
     return RigConfig(stage_url=f"sim://stage?world={name}&time_scale=60",
                      sensor_url=f"sim://sensor?world={name}&scene=2&fog=thick&width=160"
                                 f"&height=120&time_scale=4",
@@ -160,3 +161,51 @@ def test_device_errors_name_the_device_and_its_url():
         with pytest.raises(DeviceDisconnected) as e:
             st.move_to(30.0)
         assert (e.value.device, e.value.url) == ("stage", stage_url)
+
+
+def test_a_frequency_set_is_captured_in_turn_at_each_polarizer_state(running):
+    # pair mode with the default 80/60/50 MHz set: every angle gets the whole set, in order,
+    # each capture rendered by the emulated sensor at its own frequency
+    dev, acq, rec = running(rig_config("rig-freq", mode="pair", fmod_hz=0.0))
+    shots = rec.wait(6)[:6]
+    assert [s.angle_commanded_deg for s in shots] == [90.0] * 3 + [0.0] * 3
+    assert [s.raw.fmod_hz for s in shots] == [80e6, 60e6, 50e6] * 2
+    assert [(s.frequency_index, s.frequency_count) for s in shots] == \
+        [(0, 3), (1, 3), (2, 3)] * 2
+    # the emulated world's own phasors at each frequency: the measured phase of the cross
+    # frames follows the frequency (a target at ~0.7 m has 0.9 rad more phase at 80 than at
+    # 50 MHz), so each capture really holds its frequency's light
+    from politof_node.devices.emulators.simworld import get_world
+    w = get_world("rig-freq").world
+    for s in shots[:3]:
+        z = w.expected_phasors(s.raw.fmod_hz).at_angle(90.0)[1]
+        want = np.angle(z)
+        t = s.raw.taps().astype(np.float64)
+        got = np.angle((t[0] - t[2]) + 1j * (t[1] - t[3]))
+        err = np.angle(np.exp(1j * (got - want)))
+        assert np.median(np.abs(err)) < 0.05, s.raw.fmod_hz
+    assert dev.errors.total == 0
+
+
+def test_continuous_mode_streams_the_frequency_set_frame_set_by_frame_set(running):
+    dev, acq, rec = running(rig_config("rig-freq-cont", mode="continuous", fmod_hz=0.0,
+                                       frequencies_hz=[80e6, 50e6], parallel_every_s=600.0))
+    shots = rec.wait(10)[:10]
+    # cross set, parallel set, cross set with fresh ambients, then streamed cross frame sets
+    assert [s.angle_commanded_deg for s in shots[:6]] == [90.0, 90.0, 0.0, 0.0, 90.0, 90.0]
+    assert [s.raw.fmod_hz for s in shots] == [80e6, 50e6] * 5
+    assert [s.frequency_index for s in shots] == [0, 1] * 5
+    assert all(s.raw.ambient_phases is None for s in shots[6:])       # streamed
+    seq = [s.raw.sequence for s in shots[4:]]
+    assert seq == sorted(seq) and len(set(seq)) == len(seq)
+
+
+def test_a_frequency_set_is_checked():
+    with pytest.raises(ConfigError, match="frequencies_hz"):
+        RigConfig(frequencies_hz=[80e6, 80e6])
+    with pytest.raises(ConfigError, match="frequencies_hz"):
+        RigConfig(frequencies_hz=[80e6, 60e6, 50e6, 40e6, 30e6])
+    with pytest.raises(ConfigError, match="whole number of MHz"):
+        RigConfig(frequencies_hz=[80e6, 60.5e6])
+    assert RigConfig().frequency_set == [80e6, 60e6, 50e6]
+    assert RigConfig(fmod_hz=40e6).frequency_set == [40e6]

@@ -13,6 +13,13 @@ reconnect state and error counters; :class:`Acquisition` runs the capture schedu
   parallel frame);
 - ``idle``: no automatic captures.
 
+Every capture is a frequency set (``frequencies_hz``, 2-4 frequencies, default 80 / 60 / 50
+MHz; one entry for single-frequency captures): at each polarizer state the sensor is
+reconfigured to each frequency in turn and captures there, so the F captures of one depth
+frame share the polarizer state; each :class:`Shot` says which frequency of how many it
+holds (``frequency_index``, ``frequency_count``). Continuous mode streams the set frame set
+by frame set at the sensor's rate (the frequency changed between them under PARAM_HOLD).
+
 A failing device is reported (its error names it: :class:`~.errors.DeviceError`), reopened
 every ``reconnect_interval_s`` (the sensor re-runs its start-up sequence and configuration,
 the stage re-applies its parameters and homes again if it lost its homing), and the
@@ -30,6 +37,7 @@ import numpy as np
 
 from ..config import ConfigError
 from ..counters import Counts
+from ..frequencies import DEFAULT_FREQUENCY_SET_HZ, frequency_set_mhz
 from .errors import DeviceDisconnected, DeviceError, DeviceFault, DeviceNotFound, LimitError
 from .mlx75027 import SensorConfig
 from .registry import open_sensor, open_stage
@@ -46,7 +54,8 @@ class RigConfig:
 
     stage_url: str = "sim://stage?world=camera&time_scale=20"
     sensor_url: str = "sim://sensor?world=camera&scene=0&fog=thick&width=640&height=480"
-    fmod_hz: float = 80e6
+    fmod_hz: float = 0.0
+    frequencies_hz: List[float] = field(default_factory=lambda: list(DEFAULT_FREQUENCY_SET_HZ))
     integration_time_us: float = 300.0
     sensor_frame_rate_hz: float = 30.0
     binning: int = 1
@@ -81,6 +90,19 @@ class RigConfig:
             raise ConfigError(f"binning: 1, 2, 4 or 8, got {self.binning}")
         if self.reconnect_interval_s <= 0:
             raise ConfigError("reconnect_interval_s: must be > 0")
+        if len(self.frequencies_hz) > 1:
+            try:
+                frequency_set_mhz(self.frequencies_hz)
+            except ValueError as e:
+                raise ConfigError(f"frequencies_hz: {e}") from None
+
+    @property
+    def frequency_set(self) -> List[float]:
+        """The frequencies [Hz] of one depth frame, in capture order: ``[fmod_hz]`` when it
+        is set (> 0: a single frequency), else ``frequencies_hz``."""
+        if self.fmod_hz > 0 or not self.frequencies_hz:
+            return [float(self.fmod_hz)]
+        return [float(f) for f in self.frequencies_hz]
 
     def check_angle(self, angle_deg: float) -> None:
         """LimitError unless ``angle_deg`` is finite and within the configured range."""
@@ -91,9 +113,11 @@ class RigConfig:
                              f"{self.max_angle_deg}] (min_angle_deg, max_angle_deg)",
                              device="stage")
 
-    def sensor_config(self) -> SensorConfig:
-        """The :class:`SensorConfig` of these parameters (validated: LimitError)."""
-        return SensorConfig(fmod_hz=self.fmod_hz, tint_us=self.integration_time_us,
+    def sensor_config(self, fmod_hz: Optional[float] = None) -> SensorConfig:
+        """The :class:`SensorConfig` of these parameters at ``fmod_hz`` [Hz] (default the
+        set's first frequency), validated: LimitError."""
+        f = self.frequency_set[0] if fmod_hz is None else float(fmod_hz)
+        return SensorConfig(fmod_hz=f, tint_us=self.integration_time_us,
                             frame_rate_hz=self.sensor_frame_rate_hz,
                             output_mode=OUTPUT_MODES[self.output_mode],
                             binning=self.binning).validate()
@@ -103,7 +127,7 @@ class RigConfig:
 class Shot:
     """One capture ready to publish: ``raw`` (a mlx_driver.RawCapture), the polarizer
     angles [deg] relative to the source, the ambient sum (H, W) with its frame count and
-    host (monotonic) time."""
+    host (monotonic) time; ``frequency_index`` of ``frequency_count`` in the frequency set."""
 
     raw: object
     angle_commanded_deg: float
@@ -111,6 +135,8 @@ class Shot:
     ambient_sum: np.ndarray
     ambient_count: int
     ambient_time: float
+    frequency_index: int = 0
+    frequency_count: int = 1
 
 
 class Devices:
@@ -248,6 +274,12 @@ class Devices:
         self.angle_measured = float(self.sequencer.move(float(angle_deg)))
         return self.angle_measured
 
+    def tune(self, fmod_hz: float) -> None:
+        """Set the sensor's modulation frequency [Hz] (the other settings as configured);
+        nothing is written when it is there already."""
+        if float(self.sensor.config.fmod_hz) != float(fmod_hz):
+            self.sensor.configure(self.cfg.sensor_config(fmod_hz))
+
     def capture_at(self, angle_deg: float):
         """A sequencer capture (taps + ambient policy) at ``angle_deg``: a PolarCapture."""
         self.cfg.check_angle(angle_deg)
@@ -354,42 +386,58 @@ class Acquisition:
         s, n, t = self._ambient
         return Shot(raw, cap.commanded_angle_deg, cap.measured_angle_deg, s, n, t)
 
+    def shot_at(self, angle: float, index: int) -> Shot:
+        """:meth:`shot` at frequency ``index`` of the set (the sensor tuned to it first);
+        the caller holds the device lock."""
+        freqs = self.cfg.frequency_set
+        self.dev.tune(freqs[index])
+        shot = self.shot(angle)
+        shot.frequency_index, shot.frequency_count = index, len(freqs)
+        return shot
+
+    def _emit_set(self, angle: float) -> None:
+        """The frequency set at ``angle``: one shot per frequency, each emitted as it comes
+        (the device lock is released between them)."""
+        for i in range(len(self.cfg.frequency_set)):
+            with self.dev.lock:
+                shot = self.shot_at(angle, i)
+            self.emit(shot)
+
     def _step_list(self) -> None:
         t0 = time.monotonic()
         angle = float(self.cfg.angles_deg[self._idx % len(self.cfg.angles_deg)])
-        with self.dev.lock:
-            shot = self.shot(angle)
+        self._emit_set(angle)
         self._idx += 1
-        self.emit(shot)
         self._pace(t0)
 
     def _continuous(self) -> None:
         cross, par = (float(a) for a in self.cfg.angles_deg)
-        with self.dev.lock:
-            shot = self.shot(cross)             # a fresh ambient at the cross angle
-        self.emit(shot)
+        freqs = self.cfg.frequency_set
+        self._emit_set(cross)                   # a fresh ambient at the cross angle
         if time.monotonic() - self._last_parallel >= self.cfg.parallel_every_s:
-            with self.dev.lock:
-                shot = self.shot(par)
+            self._emit_set(par)
             self._last_parallel = time.monotonic()
-            self.emit(shot)
             return                  # back to the cross angle (with a fresh ambient) first
-        # stream cross frames until the next parallel visit is due
+        # stream cross frame sets until the next parallel visit is due, the frequencies of
+        # the set in turn (each set frame taken after its frequency is in place)
         it = None
+        k = 0
         try:
             while not self._stop.is_set():
                 t0 = time.monotonic()
-                if t0 - self._last_parallel >= self.cfg.parallel_every_s:
+                if k == 0 and t0 - self._last_parallel >= self.cfg.parallel_every_s:
                     return
                 with self.dev.lock:
                     if self.dev.sequencer is None or self.dev.angle_commanded != cross:
                         return      # a service moved the stage, or a device failed
+                    self.dev.tune(freqs[k])
                     if it is None:
                         it = self.dev.sensor.frame_sets()
                     raw = next(it)
                     s, n, ta = self._ambient
                     shot = Shot(raw, self.dev.angle_commanded, self.dev.angle_measured,
-                                s, n, ta)
+                                s, n, ta, k, len(freqs))
+                k = (k + 1) % len(freqs)
                 self.emit(shot)
                 self._pace(t0)
         finally:

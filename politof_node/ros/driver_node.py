@@ -15,7 +15,12 @@ Parameters (private, ``~name``):
   ``frame_id`` (str, '')                 optical frame id; '' = <camera_name>_optical_frame
   ``camera_info_url`` (str, '')          camera_info_manager YAML (file:// or path);
                                          '' = the package's config/camera_info.yaml
-  ``fmod_hz`` (float, 80e6)              modulation frequency [Hz], 4-100 MHz, 1 MHz steps
+  ``frequencies_hz`` (list, [80e6, 60e6, 50e6])  the frequency set of a depth frame [Hz]:
+                                         2-4 frequencies captured in turn at each polarizer
+                                         state (PolarTaps frequency_index / frequency_count),
+                                         4-100 MHz in 1 MHz steps
+  ``fmod_hz`` (float, 0)                 > 0: a single modulation frequency [Hz] instead
+                                         of the set; 0 = ``frequencies_hz``
   ``integration_time_us`` (float, 300)   integration time per phase [us]
   ``sensor_frame_rate_hz`` (float, 30)   sensor frame rate [Hz] (continuous streaming rate)
   ``binning`` (int, 1)                   1, 2, 4 or 8: 640x480 / binning images
@@ -217,7 +222,9 @@ class DriverNode:
                      saturation_dn=self.cfg.saturation_dn, camera_info=self.camera_info(W, H),
                      source_offset_m=self._source_offset,
                      ambient_count=shot.ambient_count,
-                     ambient_stamp=self._ros_time(shot.ambient_time))
+                     ambient_stamp=self._ros_time(shot.ambient_time),
+                     frequency_index=shot.frequency_index,
+                     frequency_count=shot.frequency_count)
         self.seq_id += 1
         return m
 
@@ -300,7 +307,7 @@ class DriverNode:
                                                       "(after a homing): give angle_deg",
                                                PolarTaps())
             try:
-                shot = self.acq.shot(angle)
+                shot = self.acq.shot_at(angle, 0)
             except DeviceError as e:
                 self.dev.fail(e)
                 return CaptureOnceResponse(False, f"{type(e).__name__}: {e}", PolarTaps())
@@ -397,7 +404,7 @@ class DriverNode:
         reconnects = (getattr(s, "reconnects", 0) or 0)
         stat.add("reconnects", str(reconnects))
         stat.add("reopens by driver", str(self.dev.sensor_reopens))
-        stat.add("fmod [Hz]", f"{self.cfg.fmod_hz:.0f}")
+        stat.add("fmod [Hz]", ", ".join(f"{f:.0f}" for f in self.cfg.frequency_set))
         stat.add("integration [us]", f"{self.cfg.integration_time_us:g}")
         stat.add("output mode", self.cfg.output_mode)
         return stat
@@ -433,7 +440,8 @@ def main(argv=None) -> int:
     rospy.init_node("driver_node", argv=argv)
     try:
         cfg = config_from_params(DriverConfig)
-        cfg.sensor_config()
+        for f in cfg.frequency_set:             # every frequency of the set is valid
+            cfg.sensor_config(f)
         DriverNode(cfg)
     except (ConfigError, DeviceError, ValueError, OSError) as e:
         rospy.logfatal(f"driver_node: {type(e).__name__}: {e}")

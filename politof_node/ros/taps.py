@@ -47,13 +47,15 @@ def taps_msg(taps: np.ndarray, ambient: np.ndarray, header: Header, *, seq_id: i
              programmed_shifts_deg: Optional[Sequence[float]] = None,
              temperature_c: float = math.nan, saturation_dn: float = 4095.0,
              encoding: str = "mono16", ambient_count: int = 1,
-             ambient_stamp=None) -> PolarTaps:
+             ambient_stamp=None, frequency_index: int = 0,
+             frequency_count: int = 1) -> PolarTaps:
     """A PolarTaps message from taps (P, H, W) and ambient (H, W), raw DN (made uint16).
 
     ``ambient`` is the *sum* of ``ambient_count`` illumination-off frames (1: one frame).
     Values must be integers in [0, 65535] for the 16-bit images to be lossless; they are
     rounded and clipped, which changes nothing for a real sensor's counts.
-    ``ambient_stamp`` (rospy.Time) defaults to the header's stamp.
+    ``ambient_stamp`` (rospy.Time) defaults to the header's stamp. ``frequency_index`` of
+    ``frequency_count``: the capture's place in its frequency set (0 of 1: single frequency).
     """
     t = np.asarray(taps)
     if t.dtype != np.uint16:
@@ -70,6 +72,11 @@ def taps_msg(taps: np.ndarray, ambient: np.ndarray, header: Header, *, seq_id: i
     m.angle_measured_deg = float(angle_measured_deg)
     m.stage_zero_deg = float(stage_zero_deg)
     m.fmod_hz = float(fmod_hz)
+    if not 0 <= int(frequency_index) < int(frequency_count) <= 255:
+        raise ValueError(f"frequency_index {frequency_index} of frequency_count "
+                         f"{frequency_count}: need 0 <= index < count <= 255")
+    m.frequency_index = int(frequency_index)
+    m.frequency_count = int(frequency_count)
     m.integration_time_s = float(integration_time_s)
     m.phase_shifts_deg = [float(x) for x in phase_shifts_deg]
     m.programmed_shifts_deg = [float(x) for x in (programmed_shifts_deg
