@@ -51,10 +51,12 @@
   <arg name="mode" default="pair"/>
   <arg name="angles_deg" default="[90.0, 0.0]"/>
   <arg name="parallel_every_s" default="5.0"/>
-  <!-- frequency set of a depth frame [Hz] (2-4, captured in turn at each polarizer state);
-       fmod_hz > 0: a single frequency instead -->
+  <!-- frequency set of a depth frame [Hz] (2-4, captured in turn at each polarizer state,
+       the driver's default); fmod_hz > 0: a single frequency instead.  The processing node
+       descatters each frame at its own frequency and does not unwrap a set yet, so the
+       launch files run one frequency, 80 MHz, unless fmod_hz:=0 is given -->
   <arg name="frequencies_hz" default="[80000000.0, 60000000.0, 50000000.0]"/>
-  <arg name="fmod_hz" default="0.0"/>
+  <arg name="fmod_hz" default="80000000.0"/>
   <arg name="integration_time_us" default="300.0"/>
   <!-- capture rate limit [Hz]; 0 = as fast as the devices go -->
   <arg name="rate_hz" default="0.0"/>

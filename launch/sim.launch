@@ -22,9 +22,10 @@
   <arg name="mode" default="pair"/>
   <arg name="angles_deg" default="[90.0, 0.0]"/>
   <arg name="parallel_every_s" default="5.0"/>
-  <!-- frequency set [Hz] of a depth frame; fmod_hz > 0: a single frequency instead -->
+  <!-- frequency set [Hz] of a depth frame; fmod_hz > 0 (80 MHz by default, see
+       politof.launch): a single frequency instead, fmod_hz:=0 runs the set -->
   <arg name="frequencies_hz" default="[80000000.0, 60000000.0, 50000000.0]"/>
-  <arg name="fmod_hz" default="0.0"/>
+  <arg name="fmod_hz" default="80000000.0"/>
   <!-- capture rate limit [Hz]; 0 = as fast as the emulated devices go -->
   <arg name="rate_hz" default="0.0"/>
   <!-- depth method (polarimetric or a baseline) -->

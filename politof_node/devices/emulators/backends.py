@@ -22,6 +22,7 @@ from ..errors import DeviceNotFound, LimitError
 from ..mlx75027 import SensorConfig
 from ..mlx_driver import MLX75027Sensor, serial_of
 from ..stage import K10CR1, StageConfig, config_from_query
+from ...sim.geometry import make_scene
 from ..urls import query_value
 from .simworld import get_world
 from .stage_emulator import K10CR1Emulator
@@ -39,7 +40,8 @@ STAGE_EMULATOR_KEYS = {
     "lose_home_params": ("lose_home_params", bool), "seed": ("seed", int),
 }
 #: sim://sensor query keys of the simulated world and of the emulated bridge, with types
-SENSOR_WORLD_KEYS = {"scene": int, "fog": str, "width": int, "height": int, "seed": int,
+#: (``scene``: a chamber scene's index or an open scene's name, checked by the simulator)
+SENSOR_WORLD_KEYS = {"scene": str, "fog": str, "width": int, "height": int, "seed": int,
                      "noise": str, "polarizer_zero_deg": float}
 SENSOR_EMULATOR_KEYS = {"serial": str, "chip_id": int, "time_scale": float, "skew_ppm": float,
                         "fifo": int, "jitter_s": float, "emu_seed": int}
@@ -92,6 +94,11 @@ def open_sim_sensor(url: str, location: str, query, config: Optional[SensorConfi
         raise LimitError(f"unknown parameter(s) {', '.join(unknown)}; known: "
                          f"{', '.join(sorted(known))}")
     wparams = _typed(query, SENSOR_WORLD_KEYS)
+    if "scene" in wparams:                    # an index as a number, a name checked now
+        try:
+            wparams["scene"] = make_scene(wparams["scene"]).index
+        except ValueError as e:
+            raise LimitError(str(e)) from None
     eparams = _typed(query, SENSOR_EMULATOR_KEYS)
     virtual = _typed(query, {"virtual_time": bool}).get("virtual_time", False)
     world = get_world(query.get("world", "default"), **wparams)
