@@ -16,6 +16,7 @@ light_offset_m: [-0.04, 0.0, 0.0]  # the source's position in the camera optical
 polarizer_zero_deg: 0.0  # stage angle at which the detector polarizer is parallel to the source
 wiggle_path_m: []        # residual path error table (empty: no correction)
 wiggle_error_m: []
+phase_by_fmod: {}        # per frequency of a set, by MHz: {phase_offset_rad, wiggle_path_m, wiggle_error_m} in place of the three above (politof calibrate phase --per-frequency)
 k0_in_fog: null          # contrast of target light in fog, robust estimator's eq. (16) (null: k0; the fast simulator keeps k0)
 forward_delay_coeffs_m: []  # robust estimator's forward-scatter path bias [m] = sum c_k tau^k, c_1..c_n (empty: no correction)
 forward_delay_tau_max: 0.0  # optical depth tau beyond which that bias is held at its value there

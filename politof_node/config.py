@@ -91,6 +91,11 @@ class Calibration:
     #: held at its value at ``forward_delay_tau_max`` beyond it (empty: no correction)
     forward_delay_coeffs_m: list = field(default_factory=list)
     forward_delay_tau_max: float = 0.0
+    #: per modulation frequency [whole MHz] of a frequency set: that frequency's own
+    #: ``phase_offset_rad`` and wiggling table (``wiggle_path_m``, ``wiggle_error_m``), which
+    #: replace the fields above at that frequency (:meth:`at_frequency`); a frequency not
+    #: listed uses the fields above
+    phase_by_fmod: dict = field(default_factory=dict)
 
     def __post_init__(self):
         if isinstance(self.fog_start, dict):
@@ -135,6 +140,47 @@ class Calibration:
         if not self.forward_delay_tau_max >= 0:
             raise ConfigError(f"forward_delay_tau_max: must be >= 0, got "
                               f"{self.forward_delay_tau_max}")
+        self.phase_by_fmod = _phase_by_fmod(self.phase_by_fmod)
+
+    def at_frequency(self, fmod_hz: float) -> "Calibration":
+        """This calibration at modulation frequency ``fmod_hz`` [Hz]: its
+        :attr:`phase_by_fmod` entry's phase offset and wiggling table in place of the
+        top-level ones (itself when the frequency has no entry)."""
+        entry = self.phase_by_fmod.get(int(round(float(fmod_hz) / 1e6)))
+        if not entry or abs(float(fmod_hz) / 1e6 - round(float(fmod_hz) / 1e6)) > 1e-6:
+            return self
+        return dataclasses.replace(self, **entry)
+
+
+#: what a phase_by_fmod entry may hold
+PHASE_BY_FMOD_KEYS = ("phase_offset_rad", "wiggle_path_m", "wiggle_error_m")
+
+
+def _phase_by_fmod(data) -> dict:
+    """``phase_by_fmod`` checked: {MHz (int, 4-100): {phase_offset_rad, wiggle_path_m,
+    wiggle_error_m}}, each entry complete (an offset voids the table of another)."""
+    if not isinstance(data, dict):
+        raise ConfigError(f"phase_by_fmod: expected a mapping of MHz to entries, got {data!r}")
+    out = {}
+    for key, entry in data.items():
+        try:
+            mhz = int(key)
+        except (TypeError, ValueError):
+            raise ConfigError(f"phase_by_fmod: key {key!r} is not a whole number of MHz") from None
+        if not 4 <= mhz <= 100 or float(key) != mhz:
+            raise ConfigError(f"phase_by_fmod: key {key!r}: a whole number of MHz in 4..100")
+        if not isinstance(entry, dict) or sorted(entry) != sorted(PHASE_BY_FMOD_KEYS):
+            raise ConfigError(f"phase_by_fmod[{mhz}]: needs exactly "
+                              f"{', '.join(PHASE_BY_FMOD_KEYS)}, got {entry!r}")
+        path = [_number(f"phase_by_fmod[{mhz}].wiggle_path_m", v) for v in entry["wiggle_path_m"]]
+        err = [_number(f"phase_by_fmod[{mhz}].wiggle_error_m", v) for v in entry["wiggle_error_m"]]
+        if len(path) != len(err):
+            raise ConfigError(f"phase_by_fmod[{mhz}]: wiggle_path_m and wiggle_error_m must "
+                              "have the same length")
+        out[mhz] = {"phase_offset_rad": _number(f"phase_by_fmod[{mhz}].phase_offset_rad",
+                                                entry["phase_offset_rad"]),
+                    "wiggle_path_m": path, "wiggle_error_m": err}
+    return out
 
 
 def _number(name: str, v) -> float:

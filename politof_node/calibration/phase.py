@@ -21,6 +21,7 @@ or more at 80 MHz) to tell the sign, and three or more distances for a wiggling 
 """
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import math
 from typing import Optional, Sequence
@@ -248,3 +249,42 @@ def _rotation_differs(za, zb) -> bool:
     rot = za[ok] / zb[ok]
     rot = rot / np.abs(rot)
     return bool(np.max(np.abs(rot - rot[0])) > 1e-6)
+
+
+def calibrate_phase_per_frequency(captures: Sequence[Capture], calib: Calibration,
+                                  distances=None, wiggle: bool = True,
+                                  wiggle_step_m: float = 0.02, min_bin_pixels: int = 50,
+                                  freqs_hz: Optional[Sequence[float]] = None) -> Result:
+    """:func:`calibrate_phase` at every frequency of multi-frequency flat-target captures
+    (or ``freqs_hz``): the tap order and sign, which must come out the same at every
+    frequency (they are the sensor's, not the frequency's), and per frequency the phase
+    offset and wiggling table, written as ``phase_by_fmod`` entries keyed by whole MHz (the
+    calibration's other entries kept). Any frequency whose fit is doubted refuses the
+    whole result (CalibrationError), so a set is never calibrated in part."""
+    if freqs_hz is None:
+        if not captures:
+            raise CalibrationError(PROCEDURE, "no captures given")
+        freqs_hz = [float(f) for f in captures[0].frequencies_hz]
+    if not freqs_hz:
+        raise CalibrationError(PROCEDURE, "no frequencies to calibrate")
+    results = [(float(f), calibrate_phase(captures, calib, distances, wiggle, wiggle_step_m,
+                                          min_bin_pixels, fmod_hz=f)) for f in freqs_hz]
+    orders = {(tuple(r.updates["tap_order"]), r.updates["phase_sign"]) for _, r in results}
+    if len(orders) != 1:
+        raise CalibrationError(PROCEDURE, f"the frequencies disagree on the tap order and sign "
+                                          f"{sorted(orders)}: one sensor has one order")
+    table = {k: dict(v) for k, v in calib.phase_by_fmod.items()}
+    measured, warnings, details = [], [], {}
+    for f, r in results:
+        mhz = int(round(f / 1e6))
+        table[mhz] = {k: r.updates[k] for k in ("phase_offset_rad", "wiggle_path_m",
+                                                "wiggle_error_m")}
+        measured += [dataclasses.replace(m, name=f"{mhz} MHz {m.name}") for m in r.measured
+                     if m.name not in ("tap_order", "phase_sign")]
+        warnings += [f"{mhz} MHz: {w}" for w in r.warnings if w not in warnings]
+        details[mhz] = r.details
+    first = results[0][1]
+    measured = [m for m in first.measured if m.name in ("tap_order", "phase_sign")] + measured
+    updates = {"tap_order": first.updates["tap_order"], "phase_sign": first.updates["phase_sign"],
+               "phase_by_fmod": dict(sorted(table.items()))}
+    return Result(PROCEDURE, updates, measured, warnings, details)

@@ -3,6 +3,7 @@ captures (docs/CALIBRATION.md has the procedures, the captures each needs and th
 
     politof calibrate intrinsics board*.npz --squares 9x7 --square 0.03 --out config/camera_info.yaml
     politof calibrate phase flat*.npz --distances 0.35,0.45,0.55,0.65,0.75 --out calibration.yaml
+    politof calibrate phase flat_set*.npz --per-frequency --out calibration.yaml   (each frequency)
     politof calibrate light-offset flat*.npz --distances 0.35,0.45,0.55,0.65,0.75 --out calibration.yaml
     politof calibrate k0 dark*.npz --out calibration.yaml
     politof calibrate fog-geometry --start 0.30 --end 1.0 --out calibration.yaml
@@ -89,10 +90,15 @@ def cmd_intrinsics(a) -> int:
 
 
 def cmd_phase(a) -> int:
-    from ..calibration.phase import calibrate_phase
+    from ..calibration.phase import calibrate_phase, calibrate_phase_per_frequency
     calib = load_base(a.out, a.config)
-    r = calibrate_phase(_captures(a.captures), calib, a.distances, wiggle=not a.no_wiggle,
-                        wiggle_step_m=a.wiggle_step, fmod_hz=a.fmod)
+    if a.per_frequency:
+        r = calibrate_phase_per_frequency(_captures(a.captures), calib, a.distances,
+                                          wiggle=not a.no_wiggle, wiggle_step_m=a.wiggle_step,
+                                          freqs_hz=None if a.fmod is None else [a.fmod])
+    else:
+        r = calibrate_phase(_captures(a.captures), calib, a.distances, wiggle=not a.no_wiggle,
+                            wiggle_step_m=a.wiggle_step, fmod_hz=a.fmod)
     return _finish(a, r)
 
 
@@ -212,6 +218,9 @@ def add_commands(sub) -> None:
                                                             "distances suffice)")
     q.add_argument("--wiggle-step", type=float, default=0.02,
                    help="table bin width in measured path [m] (default 0.02)")
+    q.add_argument("--per-frequency", action="store_true",
+                   help="every frequency of multi-frequency captures (or --fmod alone): its "
+                        "offset and table into phase_by_fmod, keyed by MHz")
     q.set_defaults(fn=cmd_phase)
 
     q = procs.add_parser("light-offset", help="the source's offset from the camera from the "
