@@ -28,6 +28,8 @@
   <arg name="fmod_hz" default="80000000.0"/>
   <!-- capture rate limit [Hz]; 0 = as fast as the emulated devices go -->
   <arg name="rate_hz" default="0.0"/>
+  <!-- calibration file (default the package's config/calibration.yaml) -->
+  <arg name="calibration" default="$(find politof_node)/config/calibration.yaml"/>
   <!-- depth method (polarimetric or a baseline) -->
   <arg name="method" default="polarimetric"/>
   <!-- run the cloud filter -->
@@ -57,6 +59,7 @@
     <arg name="fmod_hz" value="$(arg fmod_hz)"/>
     <arg name="rate_hz" value="$(arg rate_hz)"/>
     <arg name="method" value="$(arg method)"/>
+    <arg name="calibration" value="$(arg calibration)"/>
     <arg name="cloud" value="$(arg cloud)"/>
     <arg name="respawn" value="$(arg respawn)"/>
     <arg name="respawn_driver" value="$(arg respawn_driver)"/>

@@ -18,6 +18,15 @@ listens to the outputs for ``--seconds``, stops everything and writes to ``--out
 
     python -m politof_node.ros.main_job --seconds 60 --out out/system
     tools/run_system.sh --seconds 60          (sets up the workspace first)
+    tools/main.sh --scene corridor --fog vis15 --binning 4 --seconds 30   (an open scene)
+
+An open scene (``--scene corridor`` or ``road``; fog by visibility: clear, vis15, vis8, vis4)
+runs with a calibration whose fog starts at the camera's window and has no back wall
+(``calibration_open.yaml`` in ``--out``), and the summary adds what the range needs: the
+share of object pixels beyond one 80 MHz wrap (1.87 m), whose direct return stands above 3
+sigma of the tap noise, and the live depth's error by range bin. ``--frequencies`` makes the
+driver capture a frequency set (PolarTaps frequency_index / frequency_count); the processing
+node descatters each frame at its own frequency.
 """
 from __future__ import annotations
 
@@ -182,6 +191,10 @@ def run(args) -> dict:
     if bag.exists():
         bag.unlink()
     W, H = 640 // args.binning, 480 // args.binning
+    from ..sim.geometry import make_scene
+    open_scene = make_scene(args.scene).open_fog
+    if args.fog is None:
+        args.fog = "vis15" if open_scene else "thick"
     master = h.RosMaster(out / "ros_home").start()
     h.init_test_node(master, "politof_main_job")
     launches = []
@@ -205,9 +218,15 @@ def run(args) -> dict:
         rec = h.Launch(master, "record.launch", ns="camera", bag=str(bag)).start()
         launches.append(rec)
         time.sleep(1.0)
+        extra = {}
+        if args.frequencies:
+            extra.update(fmod_hz=0.0, frequencies_hz="[" + ", ".join(
+                f"{f:.1f}" for f in args.frequencies) + "]")
+        if open_scene:
+            extra["calibration"] = str(_open_calibration(out))
         system = h.Launch(master, "sim.launch", ns="camera", scene=args.scene, fog=args.fog,
                           binning=args.binning, mode=args.mode, method=args.method,
-                          parallel_every_s=args.parallel_every_s).start()
+                          parallel_every_s=args.parallel_every_s, **extra).start()
         launches.append(system)
         print(f"[main job] sim.launch {W}x{H}, {args.fog} fog, scene {args.scene}, "
               f"{args.mode} mode; waiting for the first depth image ...", flush=True)
@@ -246,7 +265,10 @@ def run(args) -> dict:
     world = World.from_params(scene=args.scene, fog=args.fog, width=W, height=H, seed=0)
     gt = world.depth_gt
     live = [depth_metrics(image_array(m).astype(np.float64), gt) for m in kept]
-    cal, st = load_calibration(), load_settings()
+    cal = load_calibration(str(_open_calibration(out)) if open_scene else None)
+    st = load_settings()
+    if open_scene:
+        res["range"] = range_figures(world, [image_array(m) for m in kept])
     core = {name: [] for name in ("polarimetric", "cross")}
     for _ in range(2):
         cap = world.capture()
@@ -309,6 +331,72 @@ def run(args) -> dict:
     return res
 
 
+def _open_calibration(out: Path) -> Path:
+    """The package's calibration with the open scenes' fog: from the camera's window on, no
+    back wall (``fog_end`` null), written to ``out/calibration_open.yaml``."""
+    from ..calibration.common import render_updates
+    from ..config import DEFAULT_CALIBRATION
+    from ..sim.fog import WINDOW_Z_M
+    p = out / "calibration_open.yaml"
+    text = render_updates(Path(DEFAULT_CALIBRATION).read_text(),
+                          {"fog_start": {"kind": "plane", "value_m": WINDOW_Z_M},
+                           "fog_end": None})
+    p.write_text(text)
+    return p
+
+
+#: range bins of the evaluation [m]: one 80 MHz wrap, then 4 and 8 m
+RANGE_BINS_M = (0.0, 1.87, 4.0, 8.0, np.inf)
+
+
+def range_figures(world, depths) -> dict:
+    """What an open scene's summary adds: the share of object pixels beyond 1.87 m, the
+    share whose 80 MHz direct return is above 3 sigma of the tap noise (by range bin), and
+    the live depth's RMSE [cm], gross error share (> 0.5 m) and coverage per range bin."""
+    t = world.truth(80e6)
+    obj = t.object_mask & t.lit
+    rng = t.range_m
+    vis = t.direct_visible(3.0)[0]
+    out = {"object_pixels": int(obj.sum()),
+           "beyond_1_87_m": float(np.mean(rng[obj] > 1.87)) if obj.any() else float("nan"),
+           "bins": {}}
+    gt = world.depth_gt
+    for lo, hi in zip(RANGE_BINS_M, RANGE_BINS_M[1:]):
+        m = obj & (rng >= lo) & (rng < hi)
+        name = f"{lo:g}-{hi:g} m"
+        if not m.any():
+            continue
+        errs, cov, gross = [], [], []
+        for d in depths:
+            d = np.asarray(d, np.float64)
+            ok = m & np.isfinite(d)
+            cov.append(ok.sum() / m.sum())
+            e = d[ok] - gt[ok]
+            if e.size:
+                gross.append(float(np.mean(np.abs(e) > 0.5)))
+                errs.append(float(np.sqrt(np.mean(e[np.abs(e) <= 0.5] ** 2))) * 100
+                            if np.any(np.abs(e) <= 0.5) else float("nan"))
+        out["bins"][name] = dict(pixels=int(m.sum()), direct_above_3_sigma=float(vis[m].mean()),
+                                 coverage=float(np.median(cov)) if cov else float("nan"),
+                                 gross_share=float(np.median(gross)) if gross else float("nan"),
+                                 rmse_cm=float(np.nanmedian(errs)) if errs else float("nan"))
+    return out
+
+
+def _range_lines(r: dict) -> List[str]:
+    """The summary's section on range (open scenes)."""
+    lines = ["## Range (open scene, object pixels, lit)", "",
+             f"{r['object_pixels']} object pixels, {100 * r['beyond_1_87_m']:.1f} % beyond 1.87 m "
+             "(one 80 MHz wrap).", "",
+             "| range bin | pixels | direct > 3 sigma | live coverage | gross (> 0.5 m) | "
+             "RMSE of the rest [cm] |", "|---|---|---|---|---|---|"]
+    for name, b in r["bins"].items():
+        lines.append(f"| {name} | {b['pixels']} | {100 * b['direct_above_3_sigma']:.1f} % | "
+                     f"{100 * b['coverage']:.1f} % | {100 * b['gross_share']:.1f} % | "
+                     f"{b['rmse_cm']:.2f} |")
+    return lines + [""]
+
+
 def summary_markdown(res: dict) -> str:
     d = res.get("diagnostics", {})
 
@@ -327,6 +415,7 @@ def summary_markdown(res: dict) -> str:
     lines += ["", f"Live figures: median over {res['frames_scored']} sampled depth frames of "
                   f"{res['depth_frames_received']} received. Core figures: the same world "
                   "captured by the simulator and run through politof_node.methods.", "",
+              *(_range_lines(res["range"]) if "range" in res else []),
               "## Rates and latency", "",
               f"- taps (driver): {diag('driver: capture', 'rate [Hz]')} Hz",
               f"- depth/image received: {res['rates_hz']['depth']:.2f} Hz",
@@ -359,8 +448,13 @@ def main(argv=None) -> int:
                                             "and write a summary with pictures.")
     p.add_argument("--seconds", type=float, default=60.0, help="how long to run [s]")
     p.add_argument("--out", default="out/system", help="output directory")
-    p.add_argument("--scene", type=int, default=0)
-    p.add_argument("--fog", default="thick")
+    p.add_argument("--scene", type=lambda t: int(t) if t.strip().isdigit() else t.strip(),
+                   default=0, help="chamber scene 0-9, or an open scene: corridor, road")
+    p.add_argument("--fog", default=None,
+                   help="density (default thick; open scenes: vis15, also clear, vis8, vis4)")
+    p.add_argument("--frequencies", type=lambda t: [float(x) for x in t.split(",") if x],
+                   default=None, help="frequency set of the driver [Hz], e.g. 80e6,60e6,50e6 "
+                                      "(default one, 80 MHz)")
     p.add_argument("--binning", type=int, default=1, choices=(1, 2, 4, 8),
                    help="1: 640x480; 4: 160x120")
     p.add_argument("--mode", default="pair", choices=("pair", "continuous"),
