@@ -288,12 +288,12 @@ def ray_quadrature(r_a, span, active, per_m: float, n_min: int, n_max: int,
         yield idx, r_a[idx][:, None] + half * (1.0 + x[None, :]), half * w[None, :], n
 
 
-def _pieces(r_a: np.ndarray, r_b: np.ndarray, fog: Fog):
+def integration_pieces(r_a: np.ndarray, r_b: np.ndarray, open_fog: bool):
     """The integration limits (lo, hi) (N,) [m] of each piece of the rays' spans: the whole
     span in a slab fog; an open fog's span cut at :data:`OPEN_FOG_BREAKS_M`."""
     r_a = np.asarray(r_a, dtype=np.float64)
     r_b = np.asarray(r_b, dtype=np.float64)
-    if not fog.is_open:
+    if not open_fog:
         return [(r_a, r_b)]
     edges = (0.0,) + OPEN_FOG_BREAKS_M + (np.inf,)
     return [(np.clip(lo, r_a, r_b), np.clip(hi, r_a, r_b)) for lo, hi in zip(edges, edges[1:])]
@@ -333,7 +333,7 @@ def backscatter(rays: np.ndarray, r_a: np.ndarray, r_b: np.ndarray, source: Sequ
     # dense fog concentrates the polarized part near r_a (decay 2*(sigma_t + kappa) per metre
     # of range): more nodes per metre keep the rule converged there
     per_m = nodes_per_m + 2.0 * (sig + kap)
-    for k, (lo, hi) in enumerate(_pieces(r_a, r_b, fog)):
+    for k, (lo, hi) in enumerate(integration_pieces(r_a, r_b, fog.is_open)):
         span = hi - lo
         active = np.flatnonzero((span > 0) & np.isfinite(span))
         for idx, r, wt, n in ray_quadrature(lo, span, active, per_m, n_min, n_max,

@@ -36,6 +36,12 @@ referred to the x axis projected perpendicular to the arriving direction d, with
 ``Q`` is what a polarizer along the source's passes minus what a crossed one passes, ``U``
 the same at +-45 degrees.
 
+Open scenes (a corridor, a road: ``Medium.z_end_m`` None): the fog fills everything from the
+camera's window on, the source emits into its whole forward hemisphere (no chamber opening),
+and photons further than ``MonteCarloConfig.escape_m`` from the camera are lost (counted as
+``lost_far``): from there, two legs through the fog return less than exp(-2 sigma_t
+escape_m) of their light. :func:`open_config` is the binning for them.
+
 Surfaces: Lambertian, reflectance from the scene, depolarizing (the 2 % residual
 polarization of the simulator's direct target light is left to the direct part). Photons
 that leave the chamber through its open front (z < z_start) are lost: nothing outside
@@ -67,7 +73,8 @@ SURFACE_CLASSES = ("forward", "interreflection")
 
 @dataclass(frozen=True)
 class Medium:
-    """Homogeneous fog filling the chamber from ``z_start_m`` to ``z_end_m`` (the back wall).
+    """Homogeneous fog filling the chamber from ``z_start_m`` to ``z_end_m`` (the back wall),
+    or everything beyond ``z_start_m`` (``z_end_m`` None: an open scene).
 
     ``sigma_t`` [1/m] extinction; ``phase`` its :class:`PhaseMatrix` (whose albedo is used).
     """
@@ -75,7 +82,16 @@ class Medium:
     sigma_t: float
     phase: PhaseMatrix
     z_start_m: float = 0.30
-    z_end_m: float = 1.00
+    z_end_m: Optional[float] = 1.00
+
+    @property
+    def is_open(self) -> bool:
+        return self.z_end_m is None
+
+    @property
+    def z_end(self) -> float:
+        """The fog's far end [m] as a number (inf when open)."""
+        return np.inf if self.z_end_m is None else float(self.z_end_m)
 
     @property
     def albedo(self) -> float:
@@ -99,12 +115,26 @@ class MonteCarloConfig:
     seed: int = 0
     #: visible-surface test: the arrival's range must be within this of the pixel's [m]
     surface_tolerance_m: float = 0.015
+    #: photons further than this from the camera [m] are lost (open scenes; None: never)
+    escape_m: Optional[float] = None
 
     def __post_init__(self):
         if self.photons < 1 or self.batch < 1 or (self.bin_px is not None and self.bin_px < 1):
             raise ValueError("photons, batch and bin_px must be >= 1")
         if not 0 < self.dr_m < self.r_max_m - self.r_min_m:
             raise ValueError("dr_m must be > 0 and smaller than the range span")
+
+
+def open_config(**kw) -> MonteCarloConfig:
+    """A :class:`MonteCarloConfig` for open scenes: range shells of 0.1 m from the camera's
+    window to 40 m, photons lost beyond 60 m, and a visible-surface tolerance of 0.3 m
+    (a wall seen at a grazing angle spans decimetres of range within one pixel; the
+    arrival must still be on the pixel's own surface) (``kw`` overrides any field)."""
+    from .fog import WINDOW_Z_M
+    base = dict(dr_m=0.1, r_min_m=WINDOW_Z_M, r_max_m=40.0, escape_m=60.0,
+                surface_tolerance_m=0.3)
+    base.update(kw)
+    return MonteCarloConfig(**base)
 
 
 # -- geometry helpers -----------------------------------------------------------------------
@@ -225,9 +255,10 @@ def opening_intensity_integral(source, z_open: float = 0.30, emission_cos_power:
     return float(np.sum((Z / d) ** emission_cos_power * Z / d ** 3) * dA)
 
 
-def _emit(n, source, z_open, m_pow, rng):
-    """n directions (N, 3) from the cos^m profile that enter the open front, and the points
-    (N, 3) where they cross it."""
+def _emit(n, source, z_open, m_pow, rng, chamber: bool = True):
+    """n directions (N, 3) from the cos^m profile that enter the open front (``chamber``;
+    else every forward direction: an open scene), and the points (N, 3) where they cross
+    the plane z = z_open."""
     b = np.asarray(source, dtype=np.float64)
     dirs, pts = [], []
     got = 0
@@ -240,7 +271,8 @@ def _emit(n, source, z_open, m_pow, rng):
         t = (z_open - b[2]) / u[:, 2]
         p = b + t[:, None] * u
         ok = ((p[:, 0] > CHAMBER_X[0]) & (p[:, 0] < CHAMBER_X[1])
-              & (p[:, 1] > CHAMBER_Y[0]) & (p[:, 1] < CHAMBER_Y[1]))
+              & (p[:, 1] > CHAMBER_Y[0]) & (p[:, 1] < CHAMBER_Y[1])) if chamber else \
+            (u[:, 2] > 0)
         dirs.append(u[ok])
         pts.append(p[ok])
         got += int(ok.sum())
@@ -438,25 +470,31 @@ def run(scene, camera, medium: Medium, range_m, surface_id, normal, freqs_hz=(80
     rng_px = np.asarray(range_m, dtype=np.float64)
     sid_px = np.asarray(surface_id, dtype=np.int64)
     cosv = np.abs(np.einsum("ijk,ijk->ij", np.asarray(normal, np.float64), rays))
-    area_px = rng_px ** 2 * omega_px / np.maximum(cosv, 0.05)
-    surf_area = np.bincount((sid_px * BV * BU + blk).ravel(), area_px.ravel(),
-                            nsurf * BV * BU).reshape(nsurf, BV, BU)
+    seen = sid_px >= 0                                     # the sky (-1) has no area
+    area_px = np.where(seen, rng_px ** 2 * omega_px / np.maximum(cosv, 0.05), 0.0)
+    surf_area = np.bincount((np.where(seen, sid_px, 0) * BV * BU + blk).ravel(),
+                            area_px.ravel(), nsurf * BV * BU).reshape(nsurf, BV, BU)
 
     b = np.asarray(camera.light_offset_m, dtype=np.float64)
-    z0, z1 = medium.z_start_m, medium.z_end_m
+    z0, z1 = medium.z_start_m, medium.z_end
     sig = float(medium.sigma_t)
     alb = medium.albedo
     pm = medium.phase
-    power_in = opening_intensity_integral(b, z0, camera.emission_cos_power)
+    chamber = not medium.is_open
+    # an open scene: the whole forward hemisphere, integral of cos^m = 2 pi / (m + 1)
+    power_in = (opening_intensity_integral(b, z0, camera.emission_cos_power) if chamber
+                else 2.0 * np.pi / (camera.emission_cos_power + 1.0))
     w0 = power_in / cfg.photons
     events = 0
     scalars = {"lost_front": 0.0, "absorbed": 0.0, "max_events_weight": 0.0}
+    if cfg.escape_m is not None:
+        scalars["lost_far"] = 0.0
 
     done = 0
     while done < cfg.photons:
         n = min(cfg.batch, cfg.photons - done)
         done += n
-        u, pos = _emit(n, b, z0, camera.emission_cos_power, rng)
+        u, pos = _emit(n, b, z0, camera.emission_cos_power, rng, chamber)
         L = np.linalg.norm(pos - b, axis=1)
         e1 = _perp_reference(u)
         S = np.zeros((n, 4))
@@ -567,6 +605,10 @@ def run(scene, camera, medium: Medium, range_m, surface_id, normal, freqs_hz=(80
                 w[si] *= rho
 
             keep = fog | srf
+            if cfg.escape_m is not None:
+                far = keep & (np.einsum("ij,ij->i", pos, pos) > cfg.escape_m ** 2)
+                scalars["lost_far"] += float(w[far].sum())
+                keep &= ~far
             # Russian roulette: unbiased, bounds the work on dim photons
             low = keep & (w < cfg.roulette_below * w0)
             if np.any(low):
@@ -609,7 +651,7 @@ def single_scatter_stokes(rays, r_a, r_b, source, medium: Medium, freqs_hz,
     Gauss-Legendre per ray as there. Returns (s_I, s_Q, s_U) (N,) and (z_I, z_Q, z_U) (F, N)
     complex, per unit source constant, without vignetting.
     """
-    from .fog import ray_quadrature
+    from .fog import integration_pieces, ray_quadrature
     rays = np.asarray(rays, dtype=np.float64)
     N = rays.shape[0]
     b = np.asarray(source, dtype=np.float64)
@@ -623,9 +665,13 @@ def single_scatter_stokes(rays, r_a, r_b, source, medium: Medium, freqs_hz,
     sig = float(medium.sigma_t)
     if sig <= 0 or active.size == 0:
         return tuple(s_out), tuple(z_out)
-    z0, z1 = medium.z_start_m, medium.z_end_m
+    z0, z1 = medium.z_start_m, medium.z_end
     per_m = nodes_per_m + 2.0 * sig
-    for idx, r, wt, _ in ray_quadrature(r_a, span, active, per_m, n_min, n_max, chunk_elems):
+    pieces = integration_pieces(r_a, r_b, medium.is_open)
+    chunks = (c for lo, hi in pieces for c in ray_quadrature(
+        lo, hi - lo, np.flatnonzero((hi - lo > 0) & np.isfinite(hi - lo)), per_m, n_min,
+        n_max, chunk_elems))
+    for idx, r, wt, _ in chunks:
         v = rays[idx]
         P = r[..., None] * v[:, None, :]                           # (m, n, 3)
         dvec = P - b
@@ -646,10 +692,16 @@ def single_scatter_stokes(rays, r_a, r_b, source, medium: Medium, freqs_hz,
         L = r + ds
         for q, comp in enumerate((I_c, Q_c, U_c)):
             val = base * comp.reshape(r.shape)
-            s_out[q, idx] = val.sum(axis=1)
-            for jf in range(F):
-                ph = kf[jf] * L
-                z_out[q, jf, idx] = (val * np.cos(ph)).sum(axis=1) + 1j * (val * np.sin(ph)).sum(axis=1)
+            zq = [(val * np.cos(kf[jf] * L)).sum(axis=1) + 1j * (val * np.sin(kf[jf] * L)).sum(axis=1)
+                  for jf in range(F)]
+            if medium.is_open:         # the pieces of a ray add up
+                s_out[q, idx] += val.sum(axis=1)
+                for jf in range(F):
+                    z_out[q, jf, idx] += zq[jf]
+            else:                      # one piece per ray: stored as summed, bit for bit
+                s_out[q, idx] = val.sum(axis=1)
+                for jf in range(F):
+                    z_out[q, jf, idx] = zq[jf]
     return tuple(s_out), tuple(z_out)
 
 

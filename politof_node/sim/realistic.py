@@ -45,11 +45,11 @@ from typing import Dict, FrozenSet, Iterable, List, Optional, Sequence, Union
 
 import numpy as np
 
-from ..units import phase_rad_from_path_m
-from .fog import Fog, fog_length
-from .geometry import Camera, Scene
+from .fog import VISIBILITIES_M, WINDOW_Z_M, Fog, fog_length, sigma_t_from_visibility
+from .geometry import Camera, Scene, make_scene
 from .mie import DropletCloud, PhaseMatrix, mie_phase_matrix
-from .montecarlo import Medium, MonteCarloConfig, MonteCarloResult, run, single_scatter_stokes
+from .montecarlo import (Medium, MonteCarloConfig, MonteCarloResult, open_config, run,
+                         single_scatter_stokes)
 from .sensor import SensorModel
 from .world import DEFAULT_POLARIZER_LEAK, ExpectedPhasors, World
 
@@ -67,12 +67,13 @@ REALISTIC_FOGS: Dict[str, float] = {"none": 0.0, "thin": 0.54, "medium": 1.15, "
 
 @dataclass(frozen=True)
 class RealisticFog:
-    """Fog of droplets ``cloud`` with extinction ``sigma_t`` [1/m] in the chamber slab."""
+    """Fog of droplets ``cloud`` with extinction ``sigma_t`` [1/m] in the chamber slab, or
+    from ``z_start_m`` on without end (``z_end_m`` None: an open scene)."""
 
     sigma_t: float = 0.0
     cloud: DropletCloud = field(default_factory=DropletCloud)
     z_start_m: float = 0.30
-    z_end_m: float = 1.00
+    z_end_m: Optional[float] = 1.00
     name: str = "custom"
 
     def __post_init__(self):
@@ -93,9 +94,11 @@ class RealisticFog:
         return Medium(self.sigma_t, self.phase, self.z_start_m, self.z_end_m)
 
     def fast_fog(self, truncate: bool) -> Fog:
-        """The fast world's Fog with the same extinction and slab (for the direct light)."""
+        """The fast world's Fog with the same extinction and slab (for the direct light);
+        an open fog always ends at each surface."""
         return Fog(sigma_t=self.sigma_t, albedo=self.phase.albedo, z_start_m=self.z_start_m,
-                   z_end_m=self.z_end_m, truncate_at_surface=truncate, name=self.name)
+                   z_end_m=self.z_end_m, truncate_at_surface=truncate or self.z_end_m is None,
+                   name=self.name)
 
 
 @dataclass
@@ -136,14 +139,18 @@ class RealisticWorld(World):
                  sensor: Optional[SensorModel] = None, seed: int = 0, *,
                  effects: Iterable[str] = EFFECTS, mc: Optional[MonteCarloConfig] = None,
                  mc_freqs_hz: Sequence[float] = (80e6,), **world_kw):
+        sc = scene if isinstance(scene, Scene) else make_scene(scene)
         rfog = _as_realistic_fog(fog)
+        if sc.open_fog and rfog.z_end_m is not None:     # no chamber slab in an open scene
+            rfog = dataclasses.replace(rfog, z_start_m=WINDOW_Z_M, z_end_m=None)
         eff = frozenset(effects)
         unknown = sorted(eff - EFFECTS)
         if unknown:
             raise ValueError(f"effects: unknown {', '.join(unknown)}; known: {', '.join(sorted(EFFECTS))}")
         self.realistic_fog = rfog
         self.effects = eff
-        self.mc_config = mc if mc is not None else MonteCarloConfig(seed=int(seed))
+        self.mc_config = mc if mc is not None else (
+            open_config(seed=int(seed)) if sc.open_fog else MonteCarloConfig(seed=int(seed)))
         cam = camera if camera is not None else Camera.default()
         if self.mc_config.bin_px is None:
             # blocks of 1/20 of the image width (2.8 degrees): multiple scattering and glow vary
@@ -153,7 +160,7 @@ class RealisticWorld(World):
         camera = cam
         self._mc_freqs = [float(f) for f in mc_freqs_hz]
         self._mc: Optional[MonteCarloResult] = None
-        super().__init__(scene, rfog.fast_fog("truncate" in eff), camera, sensor, seed, **world_kw)
+        super().__init__(sc, rfog.fast_fog("truncate" in eff), camera, sensor, seed, **world_kw)
 
     @classmethod
     def from_params(cls, scene=0, fog="thick", width=640, height=480, seed=0, noise=True,
@@ -162,8 +169,9 @@ class RealisticWorld(World):
                     **world_kw) -> "RealisticWorld":
         """A realistic world from plain parameters (``photons`` of the Monte Carlo)."""
         sensor = SensorModel(noise=bool(noise), **({} if tint_s is None else {"tint_s": tint_s}))
-        mc = MonteCarloConfig(seed=int(seed), **({} if photons is None else {"photons": int(photons)}))
-        return cls(int(scene), fog, Camera.default(int(width), int(height)), sensor, int(seed),
+        kw = dict(seed=int(seed), **({} if photons is None else {"photons": int(photons)}))
+        mc = open_config(**kw) if make_scene(scene).open_fog else MonteCarloConfig(**kw)
+        return cls(scene, fog, Camera.default(int(width), int(height)), sensor, int(seed),
                    effects=effects, mc=mc, mc_freqs_hz=mc_freqs_hz, **world_kw)
 
     # -- the Monte Carlo --------------------------------------------------------------------
@@ -206,7 +214,7 @@ class RealisticWorld(World):
         hits = self._hits
         rho = hits.reflectance.reshape(shape)
         l_cam = fog_length(hits.point, np.zeros(3), rf.z_start_m, rf.z_end_m,
-                           dist=hits.t).reshape(shape)
+                           dist=np.where(np.isfinite(hits.t), hits.t, 0.0)).reshape(shape)
         to_pixel = (self.source_constant * self._vign.reshape(shape) * rho / np.pi
                     * np.exp(-rf.sigma_t * l_cam))
         ind_s = np.zeros(shape)
@@ -247,7 +255,7 @@ class RealisticWorld(World):
             z_I = sum(p[j][0] for p in parts_z.values())
             z_Q = sum(p[j][1] for p in parts_z.values())
             z_U = sum(p[j][2] for p in parts_z.values())
-            e_t = np.exp(1j * phase_rad_from_path_m(self._path, f))
+            e_t = self._direct_phase(f)
             self._phasors[f] = RealisticPhasors(
                 fmod_hz=f, k0=k0,
                 s_target_pol=self._s_target_pol.astype(np.float32),
@@ -290,6 +298,9 @@ def _as_realistic_fog(fog) -> RealisticFog:
     if isinstance(fog, str):
         if fog in REALISTIC_FOGS:
             return RealisticFog.named(fog)
+        if fog in VISIBILITIES_M:         # the open scenes' densities, by visibility
+            return RealisticFog(sigma_t=sigma_t_from_visibility(VISIBILITIES_M[fog]),
+                                z_start_m=WINDOW_Z_M, z_end_m=None, name=fog)
         return RealisticFog(sigma_t=float(fog), name=f"sigma_t={float(fog):g}")
     return RealisticFog(sigma_t=float(fog), name=f"sigma_t={float(fog):g}")
 
