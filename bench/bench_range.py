@@ -85,7 +85,7 @@ def visible_mask(world, cap, f_hz: float):
 def calibration(world, freqs, fog_start_m: float = WINDOW_M):
     from politof_node.config import Calibration, FogStart
     return Calibration(fog_start=FogStart("plane", fog_start_m), fog_end=None,
-                       k0_by_fmod_hz={f: world.sensor.k0(f) for f in freqs})
+                       k0_by_fmod={int(round(f / 1e6)): world.sensor.k0(f) for f in freqs})
 
 
 def scene_world(args, V: float):
@@ -210,7 +210,7 @@ def timing(args, freqs):
 
 def main(argv=None) -> int:
     from politof_node.cli.args import size_wxh as size
-    from politof_node.estimator.unwrap import unambiguous_range_m
+    from politof_node.frequencies import unambiguous_range_of_set_m
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--scene", default="bench", choices=("bench", "corridor", "road"))
     ap.add_argument("--size", type=size, default=(160, 120))
@@ -235,7 +235,7 @@ def main(argv=None) -> int:
         args.eta = Settings().unwrap_backscatter_error
     freqs = [float(x) for x in args.freqs.split(",")]
     print(f"frequency set {', '.join(f'{f / 1e6:g}' for f in freqs)} MHz: unambiguous range "
-          f"{unambiguous_range_m(freqs):.2f} m; unwrap_backscatter_error {args.eta:g}")
+          f"{unambiguous_range_of_set_m(freqs):.2f} m; unwrap_backscatter_error {args.eta:g}")
     for V in (float(x) for x in args.visibilities.split(",")):
         run_visibility(V, args, freqs)
     if args.wrap_table:

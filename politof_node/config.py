@@ -91,11 +91,15 @@ class Calibration:
     #: held at its value at ``forward_delay_tau_max`` beyond it (empty: no correction)
     forward_delay_coeffs_m: list = field(default_factory=list)
     forward_delay_tau_max: float = 0.0
-    #: per modulation frequency [Hz] (keys as numbers or strings): k0 and phase offset
-    #: [rad] where they differ from ``k0`` and ``phase_offset_rad`` (which hold at every
-    #: frequency not listed); :meth:`at_frequency` applies them (docs/RANGE.md)
-    k0_by_fmod_hz: dict = field(default_factory=dict)
-    phase_offset_by_fmod_hz: dict = field(default_factory=dict)
+    #: per modulation frequency [whole MHz] of a frequency set: that frequency's own
+    #: ``phase_offset_rad`` and wiggling table (``wiggle_path_m``, ``wiggle_error_m``), which
+    #: replace the fields above at that frequency (:meth:`at_frequency`); a frequency not
+    #: listed uses the fields above
+    phase_by_fmod: dict = field(default_factory=dict)
+    #: per modulation frequency [whole MHz]: k0 where it differs from ``k0`` (the
+    #: demodulation contrast falls with frequency; a frequency not listed uses ``k0``),
+    #: applied by :meth:`at_frequency` (docs/RANGE.md)
+    k0_by_fmod: dict = field(default_factory=dict)
 
     def __post_init__(self):
         if isinstance(self.fog_start, dict):
@@ -140,36 +144,71 @@ class Calibration:
         if not self.forward_delay_tau_max >= 0:
             raise ConfigError(f"forward_delay_tau_max: must be >= 0, got "
                               f"{self.forward_delay_tau_max}")
-        self.k0_by_fmod_hz = _by_frequency("k0_by_fmod_hz", self.k0_by_fmod_hz)
-        self.phase_offset_by_fmod_hz = _by_frequency("phase_offset_by_fmod_hz",
-                                                     self.phase_offset_by_fmod_hz)
-        for f, k in self.k0_by_fmod_hz.items():
-            if not 0 < k <= 1.5:
-                raise ConfigError(f"k0_by_fmod_hz: k0 must be in (0, 1.5], got {k} at {f} Hz")
+        self.phase_by_fmod = _phase_by_fmod(self.phase_by_fmod)
+        self.k0_by_fmod = _k0_by_fmod(self.k0_by_fmod)
 
     def at_frequency(self, fmod_hz: float) -> "Calibration":
-        """The calibration at ``fmod_hz`` [Hz]: ``k0`` and ``phase_offset_rad`` from the
-        per-frequency tables where they list it (within 1 Hz), else as they are; itself
-        when nothing changes."""
-        changes = {}
-        for table, name in ((self.k0_by_fmod_hz, "k0"),
-                            (self.phase_offset_by_fmod_hz, "phase_offset_rad")):
-            for f, v in table.items():
-                if abs(float(f) - float(fmod_hz)) <= 1.0 and v != getattr(self, name):
-                    changes[name] = v
+        """This calibration at modulation frequency ``fmod_hz`` [Hz]: its
+        :attr:`phase_by_fmod` entry's phase offset and wiggling table in place of the
+        top-level ones, and its :attr:`k0_by_fmod` k0 (itself when the frequency has
+        neither)."""
+        mhz = int(round(float(fmod_hz) / 1e6))
+        if abs(float(fmod_hz) / 1e6 - mhz) > 1e-6:
+            return self
+        changes = dict(self.phase_by_fmod.get(mhz) or {})
+        if mhz in self.k0_by_fmod and self.k0_by_fmod[mhz] != self.k0:
+            changes["k0"] = self.k0_by_fmod[mhz]
         return dataclasses.replace(self, **changes) if changes else self
 
 
-def _by_frequency(name: str, table) -> dict:
-    """A per-frequency table as {frequency [Hz] (float, > 0): finite float}."""
-    if not isinstance(table, dict):
-        raise ConfigError(f"{name}: expected a mapping frequency [Hz] -> value, got {table!r}")
+#: what a phase_by_fmod entry may hold
+PHASE_BY_FMOD_KEYS = ("phase_offset_rad", "wiggle_path_m", "wiggle_error_m")
+
+
+def _mhz_key(name: str, key) -> int:
+    """A per-frequency table's key as whole MHz in 4..100, else a ConfigError naming it."""
+    try:
+        mhz = int(key)
+    except (TypeError, ValueError):
+        raise ConfigError(f"{name}: key {key!r} is not a whole number of MHz") from None
+    if not 4 <= mhz <= 100 or float(key) != mhz:
+        raise ConfigError(f"{name}: key {key!r}: a whole number of MHz in 4..100")
+    return mhz
+
+
+def _k0_by_fmod(data) -> dict:
+    """``k0_by_fmod`` checked: {MHz (int, 4-100): k0 in (0, 1.5]}."""
+    if not isinstance(data, dict):
+        raise ConfigError(f"k0_by_fmod: expected a mapping of MHz to k0, got {data!r}")
     out = {}
-    for f, v in table.items():
-        hz = _number(f"{name} key", f)
-        if not hz > 0:
-            raise ConfigError(f"{name}: frequencies must be > 0 Hz, got {f!r}")
-        out[hz] = _number(name, v)
+    for key, v in data.items():
+        mhz = _mhz_key("k0_by_fmod", key)
+        k = _number(f"k0_by_fmod[{mhz}]", v)
+        if not 0 < k <= 1.5:
+            raise ConfigError(f"k0_by_fmod[{mhz}]: k0 must be in (0, 1.5], got {k}")
+        out[mhz] = k
+    return out
+
+
+def _phase_by_fmod(data) -> dict:
+    """``phase_by_fmod`` checked: {MHz (int, 4-100): {phase_offset_rad, wiggle_path_m,
+    wiggle_error_m}}, each entry complete (an offset voids the table of another)."""
+    if not isinstance(data, dict):
+        raise ConfigError(f"phase_by_fmod: expected a mapping of MHz to entries, got {data!r}")
+    out = {}
+    for key, entry in data.items():
+        mhz = _mhz_key("phase_by_fmod", key)
+        if not isinstance(entry, dict) or sorted(entry) != sorted(PHASE_BY_FMOD_KEYS):
+            raise ConfigError(f"phase_by_fmod[{mhz}]: needs exactly "
+                              f"{', '.join(PHASE_BY_FMOD_KEYS)}, got {entry!r}")
+        path = [_number(f"phase_by_fmod[{mhz}].wiggle_path_m", v) for v in entry["wiggle_path_m"]]
+        err = [_number(f"phase_by_fmod[{mhz}].wiggle_error_m", v) for v in entry["wiggle_error_m"]]
+        if len(path) != len(err):
+            raise ConfigError(f"phase_by_fmod[{mhz}]: wiggle_path_m and wiggle_error_m must "
+                              "have the same length")
+        out[mhz] = {"phase_offset_rad": _number(f"phase_by_fmod[{mhz}].phase_offset_rad",
+                                                entry["phase_offset_rad"]),
+                    "wiggle_path_m": path, "wiggle_error_m": err}
     return out
 
 
@@ -264,18 +303,17 @@ class Settings:
                 raise ConfigError(f"{name}: must be >= 0, got {getattr(self, name)}")
 
     def _check_frequencies(self):
-        """``frequencies_hz``: 2-4 distinct frequencies in 4-100 MHz, whole MHz (the
-        MLX75027's steps), as floats."""
+        """``frequencies_hz``: a frequency set of the MLX75027 (2-4 distinct whole MHz in
+        4-100 MHz, :func:`politof_node.frequencies.frequency_set_mhz`), as floats [Hz]."""
+        from .frequencies import frequency_set_mhz
         f = self.frequencies_hz
         if not isinstance(f, (list, tuple)):
             raise ConfigError(f"frequencies_hz: expected a list of frequencies [Hz], got {f!r}")
-        f = [_number("frequencies_hz", x) for x in f]
-        if not 2 <= len(f) <= 4 or len(set(f)) != len(f):
-            raise ConfigError(f"frequencies_hz: need 2-4 distinct frequencies, got {f}")
-        for x in f:
-            if not 4e6 <= x <= 100e6 or abs(x / 1e6 - round(x / 1e6)) > 1e-9:
-                raise ConfigError(f"frequencies_hz: {x:g} Hz is not a whole MHz in 4-100 MHz")
-        self.frequencies_hz = f
+        try:
+            mhz = frequency_set_mhz([_number("frequencies_hz", x) for x in f])
+        except ValueError as e:
+            raise ConfigError(f"frequencies_hz: {e}") from None
+        self.frequencies_hz = [m * 1e6 for m in mhz]
 
 
 def paper_settings(**overrides) -> Settings:

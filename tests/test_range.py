@@ -39,20 +39,23 @@ def test_the_state_is_the_same_medium_at_every_frequency():
 
 
 def test_the_calibration_has_k0_and_phase_offset_per_frequency():
-    cal = Calibration(k0_by_fmod_hz={"50e6": 0.73, 60e6: 0.72},
-                      phase_offset_by_fmod_hz={50e6: 0.1})
+    cal = Calibration(k0_by_fmod={"50": 0.73, 60: 0.72},
+                      phase_by_fmod={50: {"phase_offset_rad": 0.1, "wiggle_path_m": [],
+                                          "wiggle_error_m": []}})
     assert cal.at_frequency(80e6) is cal
     assert cal.at_frequency(50e6).k0 == 0.73 and cal.at_frequency(50e6).phase_offset_rad == 0.1
     assert cal.at_frequency(60e6).k0 == 0.72 and cal.at_frequency(60e6).phase_offset_rad == 0.0
-    with pytest.raises(ConfigError, match="k0_by_fmod_hz"):
-        Calibration(k0_by_fmod_hz={50e6: 3.0})
-    with pytest.raises(ConfigError, match="k0_by_fmod_hz"):
-        Calibration(k0_by_fmod_hz=[0.7])
+    with pytest.raises(ConfigError, match="k0_by_fmod"):
+        Calibration(k0_by_fmod={50: 3.0})
+    with pytest.raises(ConfigError, match="k0_by_fmod"):
+        Calibration(k0_by_fmod=[0.7])
+    with pytest.raises(ConfigError, match="whole number of MHz"):
+        Calibration(k0_by_fmod={50.5: 0.7})
 
 
-@pytest.mark.parametrize("freqs, why", [([80e6], "2-4"), ([80e6, 80e6], "2-4"),
-                                        ([80e6, 60.5e6], "whole MHz"),
-                                        ([120e6, 60e6], "whole MHz"), ("80e6", "list")])
+@pytest.mark.parametrize("freqs, why", [([80e6], "2-4 frequencies"), ([80e6, 80e6], "twice"),
+                                        ([80e6, 60.5e6], "whole number of MHz"),
+                                        ([120e6, 60e6], "outside"), ("80e6", "list")])
 def test_a_bad_frequency_set_is_refused_by_name(freqs, why):
     with pytest.raises(ConfigError, match=f"frequencies_hz.*{why}|{why}"):
         Settings(frequencies_hz=freqs)

@@ -6,7 +6,8 @@ import pytest
 
 from politof_node.estimator import kernels
 from politof_node.estimator.unwrap import (MAX_CHI2, MIN_MARGIN, gcd_hz, phase_sd_rad,
-                                           unambiguous_path_m, unambiguous_range_m, unwrap)
+                                           unambiguous_path_m, unwrap)
+from politof_node.frequencies import unambiguous_range_of_set_m
 from politof_node.units import C_M_PER_S
 
 SET = [80e6, 60e6, 50e6]
@@ -22,10 +23,12 @@ def phases(path_m, freqs, sd_rad, rng):
 
 
 def test_the_default_set_repeats_after_15_m():
-    assert gcd_hz(SET) == 10e6
     assert unambiguous_path_m(SET) == pytest.approx(29.979, abs=1e-3)
-    assert unambiguous_range_m(SET) == pytest.approx(14.99, abs=1e-2)
-    assert unambiguous_range_m([80e6, 60e6]) == pytest.approx(7.49, abs=1e-2)
+    assert unambiguous_range_of_set_m(SET) == pytest.approx(14.99, abs=1e-2)
+    assert unambiguous_path_m([80e6, 60e6]) == pytest.approx(2 * 7.49, abs=2e-2)
+    # a capture may hold five frequencies (40-80 MHz in 10 MHz steps): the same 15 m
+    assert unambiguous_path_m([40e6, 50e6, 60e6, 70e6, 80e6]) == unambiguous_path_m(SET)
+    assert gcd_hz([80e6, 60.5e6]) == 0.5e6
     with pytest.raises(ValueError, match="whole kHz"):
         gcd_hz([80e6, 60.0001e6])
 

@@ -40,8 +40,9 @@ MAX_CHI2 = 13.8
 
 
 def gcd_hz(freqs_hz: Sequence[float]) -> float:
-    """Greatest common divisor [Hz] of frequencies given in whole kHz (the MLX75027 takes
-    whole MHz)."""
+    """Greatest common divisor [Hz] of frequencies given in whole kHz, any number of them (a
+    capture may hold more frequencies than the sensor's set of 2-4,
+    :mod:`politof_node.frequencies`)."""
     khz = [int(round(float(f) / 1e3)) for f in freqs_hz]
     if any(k <= 0 or abs(k * 1e3 - float(f)) > 1e-3 for k, f in zip(khz, freqs_hz)):
         raise ValueError(f"frequencies must be positive whole kHz, got {list(freqs_hz)}")
@@ -51,11 +52,6 @@ def gcd_hz(freqs_hz: Sequence[float]) -> float:
 def unambiguous_path_m(freqs_hz: Sequence[float]) -> float:
     """Round-trip path [m] after which the phases of the whole set repeat: c / gcd(f)."""
     return C_M_PER_S / gcd_hz(freqs_hz)
-
-
-def unambiguous_range_m(freqs_hz: Sequence[float]) -> float:
-    """Range [m] (co-located source) after which the set's phases repeat: c / (2 gcd(f))."""
-    return 0.5 * unambiguous_path_m(freqs_hz)
 
 
 def phase_sd_rad(amplitude, component_var):
