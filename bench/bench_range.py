@@ -95,7 +95,8 @@ def scene_world(args, V: float):
     if args.scene == "bench":
         return corridor_world(W, H, V, args.seed), False
     from politof_node.sim.rangeset import range_world
-    fog = {0.0: "clear", 15.0: "vis15", 8.0: "vis8", 4.0: "vis4"}.get(V, 3.912 / V)
+    names = {0.0: "clear", 15.0: "vis15", 8.0: "vis8", 4.0: "vis4"}
+    fog = names[V] if V in names else 3.912 / V
     return range_world(args.scene, fog, (W, H), args.seed), True
 
 
