@@ -165,3 +165,32 @@ def test_politof_process_takes_the_frequency_set_a_capture_holds(tmp_path):
     assert np.nanmax(np.abs(got - depth)) < 0.01 and np.nanmax(got) > 12
     state = json.loads((tmp_path / "o" / "scattering_state.json").read_text())
     assert state["fmod_hz"] == 80e6
+
+
+def test_each_frequency_gets_its_own_wiggling_table():
+    """A path error at 60 MHz only (a wiggling of 3 cm, the same at every path), calibrated
+    in that frequency's table: the unwrapping sees corrected phases; without the table the
+    60 MHz phase disagrees with the others by 3 cm of path and the depth moves."""
+    from politof_node.units import radians_per_metre
+    depth = steps()
+    cap = open_model_capture(depth, sigma_per_m=1e-6, scale=0.0)
+    i60 = SET.index(60e6)
+    err_m = 0.03
+    z = cap.taps.astype(np.float64)
+    rot = np.exp(1j * radians_per_metre(60e6) * err_m)
+    for a in range(2):
+        t = z[i60, a]
+        s = t.mean(axis=0)
+        ph = ((t[0] - s) + 1j * (t[1] - s)) * rot
+        z[i60, a] = np.stack([s + np.real(ph * np.exp(-1j * k * np.pi / 2)) for k in range(4)])
+    cap = dataclasses.replace(cap, taps=z.astype(np.float32))
+    st = model_settings(max_depth_m=14.0, min_amplitude_dn=0.5)
+    table = {"phase_offset_rad": 0.0, "wiggle_path_m": [0.0, 40.0],
+             "wiggle_error_m": [err_m, err_m]}
+    plain = Calibration(fog_start=WINDOW, fog_end=None)
+    wiggled = dataclasses.replace(plain, phase_by_fmod={60: table})
+    errs = {}
+    for name, cal in (("plain", plain), ("table", wiggled)):
+        out = get_method("cross-mf")(make_context(cap, cal, st))
+        errs[name] = np.nanmax(np.abs(out.depth - depth))
+    assert errs["table"] < 2e-3 < errs["plain"]

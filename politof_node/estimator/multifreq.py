@@ -6,8 +6,9 @@ the DoP law belong to the medium (:meth:`~.state.ScatteringState.at_frequency` r
 it per radian of each frequency's path phase, with that frequency's k0 from the
 calibration). :class:`MultiFrequencyDescatterer` holds one :class:`~.descatter.Descatterer`
 per frequency (so whatever that descatterer removes, backscatter and any later step, is
-removed at each frequency), then unwraps the descattered target phases with their noise
-(:mod:`.unwrap`):
+removed at each frequency), then unwraps the descattered target phases, each with its own
+frequency's path corrections (the wiggling table of ``Calibration.at_frequency``), with
+their noise (:mod:`.unwrap`):
 
 1. each frequency's cross frame is descattered with the state at that frequency, its
    integrals running to the calibration's ``fog_end`` (None: to infinity, an open scene);
@@ -191,8 +192,21 @@ class MultiFrequencyDescatterer:
         bad = (res.flags & INVALID) != 0
         return np.where(bad, np.float32(np.inf), sd).astype(np.float32)
 
+    def target_phase(self, f: float, res: DescatterResult):
+        """The descattered target phase [rad] at ``f`` with that frequency's path
+        corrections (its calibration's wiggling table, ``Calibration.at_frequency``) applied,
+        as the single-frequency tail applies them to the path."""
+        d = self.descatterers[f]
+        if not d.corrections:
+            return res.phase
+        mpr = np.float32(d.geometry.mpr)
+        L = res.phase * mpr
+        for correct in d.corrections:
+            L = correct(L, res.phase, d.state)
+        return L / mpr
+
     def _unwrap(self, results: Dict[float, DescatterResult], crosses: Dict[float, Frame]):
-        phase = np.stack([results[f].phase for f in self.freqs])
+        phase = np.stack([self.target_phase(f, results[f]) for f in self.freqs])
         sd = np.stack([self.phase_sd(results[f], crosses[f]) for f in self.freqs])
         st = self.settings
         return unwrap(phase, sd, self.freqs, self.max_path_m, 0.0, st.unwrap_min_margin,
