@@ -11,7 +11,9 @@ fog_start:               # where scattering begins: plane z = value_m, or range 
 fog_end:                 # where scattering ends (the chamber's back wall); null: it runs on
   kind: plane
   value_m: 1.0
-saturation_dn: 1690.0    # taps at or above this count as saturated (datasheet full well 160 ke- x 0.0106 DN/e- = 1696 DN)
+saturation_dn: null      # taps at or above this count as saturated [DN]; null: the capture's metadata (ADC bits, black level, full well), else 1690 (datasheet full well 160 ke- x 0.0106 DN/e- = 1696 DN)
+gain_dn_per_e: null      # conversion gain [DN/e-] measured by `politof calibrate noise`; null: the capture's metadata, else config/processing.yaml
+read_noise_dn: null      # read noise [DN rms per tap] measured by `politof calibrate noise`; null: as gain_dn_per_e
 light_offset_m: [-0.04, 0.0, 0.0]  # the source's position in the camera optical frame [m]
 polarizer_zero_deg: 0.0  # stage angle at which the detector polarizer is parallel to the source
 wiggle_path_m: []        # residual path error table (empty: no correction)

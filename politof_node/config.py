@@ -40,6 +40,11 @@ DEFAULT_CALIBRATION = CONFIG_DIR / "calibration.yaml"
 DEFAULT_PROCESSING = CONFIG_DIR / "processing.yaml"
 
 
+#: saturation level [DN] when neither the calibration nor the capture states one (datasheet
+#: full well 160 ke- x 0.0106 DN/e- = 1696 DN, with a margin)
+DEFAULT_SATURATION_DN = 1690.0
+
+
 class ConfigError(ValueError):
     """A configuration value is missing, unknown or out of range; the message names it."""
 
@@ -75,7 +80,13 @@ class Calibration:
     #: where scattering ends (a chamber's back wall): same form as fog_start, or None for a
     #: medium that runs on past every surface (the seed paper's integrals to infinity)
     fog_end: Optional[FogStart] = field(default_factory=lambda: FogStart("plane", 1.0))
-    saturation_dn: float = 1690.0         #: taps at or above this are saturated (full well)
+    #: taps at or above this are saturated [DN]; None: the capture's metadata states it
+    #: (politof_node.sensor_constants), else DEFAULT_SATURATION_DN
+    saturation_dn: Optional[float] = None
+    #: the taps' conversion gain [DN/e-] and read noise [DN] measured by `politof calibrate
+    #: noise`; None: the capture's metadata, else the settings' noise model
+    gain_dn_per_e: Optional[float] = None
+    read_noise_dn: Optional[float] = None
     #: the light source's position in the camera optical frame [m]
     light_offset_m: list = field(default_factory=lambda: [-0.04, 0.0, 0.0])
     polarizer_zero_deg: float = 0.0       #: stage angle at which detector || source
@@ -101,10 +112,17 @@ class Calibration:
                 not isinstance(self.fog_end, (FogStart, type(None))):
             raise ConfigError("fog_start/fog_end: expected a mapping {kind, value_m} (fog_end "
                               "may be null)")
-        for name in ("k0", "alpha", "phase_offset_rad", "saturation_dn", "polarizer_zero_deg"):
+        for name in ("k0", "alpha", "phase_offset_rad", "polarizer_zero_deg"):
             setattr(self, name, _number(name, getattr(self, name)))
-        if not self.saturation_dn > 0:
-            raise ConfigError(f"saturation_dn: must be > 0 DN, got {self.saturation_dn}")
+        for name, low in (("saturation_dn", 0.0), ("gain_dn_per_e", 0.0)):
+            if getattr(self, name) is not None:
+                setattr(self, name, _number(name, getattr(self, name)))
+                if not getattr(self, name) > low:
+                    raise ConfigError(f"{name}: must be > 0 or null, got {getattr(self, name)}")
+        if self.read_noise_dn is not None:
+            self.read_noise_dn = _number("read_noise_dn", self.read_noise_dn)
+            if not self.read_noise_dn >= 0:
+                raise ConfigError(f"read_noise_dn: must be >= 0 or null, got {self.read_noise_dn}")
         if self.fog_end is not None and self.fog_end.kind == self.fog_start.kind \
                 and self.fog_end.value_m <= self.fog_start.value_m:
             raise ConfigError("fog_end: must lie beyond fog_start")
@@ -135,6 +153,13 @@ class Calibration:
         if not self.forward_delay_tau_max >= 0:
             raise ConfigError(f"forward_delay_tau_max: must be >= 0, got "
                               f"{self.forward_delay_tau_max}")
+
+    @property
+    def saturation_level_dn(self) -> float:
+        """The saturation level [DN] taps are tested against: ``saturation_dn``, or
+        DEFAULT_SATURATION_DN when it is not stated (a capture's metadata sets it through
+        :func:`politof_node.sensor_constants.bind`)."""
+        return DEFAULT_SATURATION_DN if self.saturation_dn is None else float(self.saturation_dn)
 
 
 def _number(name: str, v) -> float:

@@ -98,7 +98,7 @@ def frame_from_taps(taps, ambient, calib: Calibration, fused: bool = True) -> Fr
         o = [int(k) for k in calib.tap_order]
         kernels.taps_to_frame(t, amb, o[0], o[1], o[2], o[3],
                               np.float32(0.5 * calib.phase_sign),
-                              float(calib.saturation_dn), re, im, s, sat)
+                              calib.saturation_level_dn, re, im, s, sat)
         re, im = _rotate(re, im, calib)
         return Frame(re=re, im=im, s=s, saturated=sat)
     re, im, s = phasor_parts(taps, ambient, calib)
@@ -108,7 +108,7 @@ def frame_from_taps(taps, ambient, calib: Calibration, fused: bool = True) -> Fr
         top = cv2.max(cv2.max(t[0], t[1]), cv2.max(t[2], t[3]))
     else:
         top = np.max(t, axis=-3)
-    sat = top >= calib.saturation_dn
+    sat = top >= calib.saturation_level_dn
     return Frame(re=re, im=im, s=s, saturated=sat)
 
 
@@ -175,12 +175,12 @@ def polarizer_pair(cap: Capture, calib: Calibration, fmod_hz: Optional[float] = 
                 return None
             t = c.taps[idx].mean(axis=0) if len(idx) > 1 else c.taps[idx[0]]
             amb = c.ambient[idx].mean(axis=0) if len(idx) > 1 else c.ambient[idx[0]]
-            sat = np.any(c.taps[idx] >= calib.saturation_dn, axis=(0, 1))
+            sat = np.any(c.taps[idx] >= calib.saturation_level_dn, axis=(0, 1))
             re, im, s = phasor_parts(t, amb, calib)
             return Frame(re=re, im=im, s=s, saturated=sat)
         return PolarizerPair(parallel=pick("parallel"), cross=pick("cross"))
     tp, ap, tx, ax, theta, _ = fit_polarizer_angles(c.taps, c.ambient, c.angles_deg)
-    sat = np.any(c.taps >= calib.saturation_dn, axis=(0, 1))
+    sat = np.any(c.taps >= calib.saturation_level_dn, axis=(0, 1))
     pr, pi, sp = phasor_parts(tp, ap, calib)
     xr, xi, sx = phasor_parts(tx, ax, calib)
     return PolarizerPair(parallel=Frame(re=pr, im=pi, s=sp, saturated=sat),

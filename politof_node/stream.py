@@ -46,12 +46,13 @@ from typing import Any, Dict, List, Optional, Set
 
 import numpy as np
 
-from .config import Calibration, Settings
+from .config import DEFAULT_SATURATION_DN, Calibration, Settings
 from .dehaze import dehaze
 from .estimator import ScatteringState
 from .geometry import Geometry
 from .methods import MethodContext, MethodOutput, NeedsParallelFrame, geometry_for, get_method
 from .phasor import Frame, PolarizerPair, frame_from_taps
+from .sensor_constants import bind, resolve
 
 #: per-cross-frame images the core can compute (the node asks only for subscribed ones)
 IMAGE_OUTPUTS = ("depth", "amplitude", "confidence", "backscatter_amplitude",
@@ -67,8 +68,7 @@ class DecodedTaps:
     ambient frames); ``stamp`` [s]; ``kind`` 'parallel' or 'cross'; ``angle_deg`` polarizer
     angle relative to the source; ``K`` (3, 3), ``dist`` OpenCV coefficients or None,
     ``light_offset_m`` (3,) in the optical frame [m]; ``saturation_dn`` the sensor's
-    saturation level (the lower of it and the calibration's threshold is used; <= 0: the
-    calibration's). ``header`` and ``camera_info`` are the message's, carried through
+    saturation level (used unless the calibration states one; <= 0: not stated). ``header`` and ``camera_info`` are the message's, carried through
     untouched for the outputs.
     """
 
@@ -160,7 +160,10 @@ class ProcessingCore:
         self.executor = executor
         self._pending: Optional[_PendingState] = None
         self.calib = calib
-        self.settings = settings
+        #: the noise model: the calibration's measured gain and read noise where it states
+        #: them (the taps messages carry no noise constants), else the settings'
+        self.sensor_constants = resolve(None, calib, settings)
+        self.settings = bind(None, calib, settings)[1]
         #: the method, with its own caches (ValueError names the known ones)
         self.method = get_method(method, options)
         #: the robust options the method runs with (None: not a robust method)
@@ -178,10 +181,11 @@ class ProcessingCore:
         changes = {}
         if list(f.tap_order) != list(self.calib.tap_order):
             changes["tap_order"] = list(f.tap_order)
-        # the lower of the calibration's threshold (which may keep a margin below the full
-        # well) and the sensor's stated saturation level
-        if 0 < f.saturation_dn < self.calib.saturation_dn:
-            changes["saturation_dn"] = float(f.saturation_dn)
+        # the saturation level: the calibration's where it states one, else the sensor's
+        # (the message's), else the default
+        if self.calib.saturation_dn is None:
+            changes["saturation_dn"] = (float(f.saturation_dn) if f.saturation_dn > 0
+                                        else DEFAULT_SATURATION_DN)
         return dataclasses.replace(self.calib, **changes) if changes else self.calib
 
     def geometry_for(self, f: DecodedTaps) -> Geometry:

@@ -116,7 +116,7 @@ def _path_phasor_error(caps, calib, b):
     out = []
     for c in caps:
         re, im, _ = phasor_parts(c.taps[0], c.ambient[0], calib)
-        sat = np.any(c.taps[0] >= calib.saturation_dn, axis=0)
+        sat = np.any(c.taps[0] >= calib.saturation_level_dn, axis=0)
         re = np.where(sat, np.nan, re)
         v, _ = pixel_rays(c.K, c.shape)
         r = c.meta["target_distance_m"] / v[..., 2]

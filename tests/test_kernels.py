@@ -28,7 +28,7 @@ def frames(fog, seed, calib, saturate=False, nan_px=False):
     cap = w.capture()
     taps = cap.taps.copy()
     if saturate:
-        taps[0, :, 10:20, 10:30] = calib.saturation_dn + 5   # saturated taps
+        taps[0, :, 10:20, 10:30] = calib.saturation_level_dn + 5   # saturated taps
     par = frame_from_taps(taps[1], cap.ambient[1], calib)
     cro = frame_from_taps(taps[0], cap.ambient[0], calib)
     if nan_px:

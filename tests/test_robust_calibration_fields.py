@@ -300,7 +300,9 @@ def test_calibrate_robust_cli(tmp_path, capsys):
     assert got.k0_in_fog == pytest.approx(want.updates["k0_in_fog"], abs=1e-12)
     assert got.forward_delay_coeffs_m == pytest.approx(want.updates["forward_delay_coeffs_m"])
     assert got.alpha == 0.4 and got.k0 == 0.71 and got.fog_end is None   # other keys kept
-    assert math.isfinite(got.k0_in_fog) and 0.62 <= got.k0_in_fog <= 0.72
+    # the search starts on 0.62-0.72 and widens past its end rather than stop on it
+    assert math.isfinite(got.k0_in_fog) and 0.30 < got.k0_in_fog < 1.0
+    assert abs(got.k0_in_fog - 0.72) > 0.005
     assert "# amplitude/offset ratio of unscattered light" in out.read_text()
     rc = RobustCalibration.load(tmp_path / "robust.yaml")
     assert rc.k0_in_fog == got.k0_in_fog

@@ -8,6 +8,7 @@ changes only that procedure's keys and keeps every other line (and comment) of t
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 import re
 from dataclasses import dataclass, field
@@ -18,9 +19,10 @@ import numpy as np
 import yaml
 
 from ..capture import Capture
-from ..config import (DEFAULT_CALIBRATION, Calibration, ConfigError, from_dict, load_calibration,
-                      replace_file)
+from ..config import (DEFAULT_CALIBRATION, Calibration, ConfigError, Settings, from_dict,
+                      load_calibration, replace_file)
 from ..phasor import phasor_parts, polarizer_pair
+from ..sensor_constants import resolve
 
 
 class CalibrationError(ValueError):
@@ -111,6 +113,12 @@ def single_frequency(cap: Capture, fmod_hz: Optional[float] = None) -> Capture:
     return cap.at_frequency(float(f[np.argmin(np.abs(f - target))]))
 
 
+def saturation_for(cap: Capture, calib: Calibration) -> float:
+    """The saturation level [DN] of a capture's taps: the calibration's, else its metadata's,
+    else the default (:mod:`politof_node.sensor_constants`)."""
+    return resolve(cap.meta, calib, Settings()).saturation_dn
+
+
 def summed_phasor(cap: Capture, calib: Calibration):
     """The phasors of every polarizer frame of a capture summed (no fog: one return, the same
     phase behind every polarizer state, so summing adds signal).
@@ -120,13 +128,14 @@ def summed_phasor(cap: Capture, calib: Calibration):
     """
     re, im, s = phasor_parts(cap.taps, cap.ambient, calib)
     z = (re.astype(np.float64) + 1j * im.astype(np.float64)).sum(axis=0)
-    sat = np.any(cap.taps >= calib.saturation_dn, axis=(0, 1))
+    sat = np.any(cap.taps >= saturation_for(cap, calib), axis=(0, 1))
     return z, s.astype(np.float64).sum(axis=0), sat
 
 
 def pair_frames(cap: Capture, calib: Calibration):
     """Parallel and cross frames of a capture (measured or fitted, METHOD.md section 7)."""
-    return polarizer_pair(single_frequency(cap), calib)
+    c = single_frequency(cap)
+    return polarizer_pair(c, dataclasses.replace(calib, saturation_dn=saturation_for(c, calib)))
 
 
 def target_distances(procedure: str, caps: Sequence[Capture], distances=None) -> np.ndarray:

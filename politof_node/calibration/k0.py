@@ -32,7 +32,8 @@ import numpy as np
 from ..capture import Capture
 from ..config import Calibration
 from ..phasor import phasor_parts
-from .common import CalibrationError, Measured, Result, median_se, robust_sigma, single_frequency
+from .common import (CalibrationError, Measured, Result, median_se, robust_sigma,
+                     saturation_for, single_frequency)
 
 PROCEDURE = "k0"
 #: largest relative spread of the per-frame k0 medians within one capture without doubt
@@ -73,7 +74,7 @@ def per_pixel_k0(cap: Capture, calib: Calibration, min_snr: float = 20.0):
     im = im.astype(np.float64)
     s = s.astype(np.float64)
     raw_mean = c.taps.astype(np.float64).mean(axis=1)                    # (A, H, W)
-    sat = np.any(c.taps >= calib.saturation_dn, axis=1)                  # (A, H, W)
+    sat = np.any(c.taps >= saturation_for(c, calib), axis=1)     # (A, H, W)
     kernel = np.ones((3, 3), np.uint8)
     sat = np.stack([cv2.dilate(m.astype(np.uint8), kernel).astype(bool) for m in sat])
     a0, a1 = _noise_model(c, raw_mean, ~sat, calib.tap_order)

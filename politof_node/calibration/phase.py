@@ -33,7 +33,7 @@ from ..geometry import pixel_rays
 from ..units import metres_per_radian
 from . import wiggle as W
 from .common import (CalibrationError, Measured, Result, distinct, path_to_range_m,
-                     plane_range_m, robust_sigma, same_shape, single_frequency,
+                     plane_range_m, robust_sigma, same_shape, saturation_for, single_frequency,
                      target_distances, wrap_pi)
 
 PROCEDURE = "phase"
@@ -88,7 +88,7 @@ class FlatTargetSamples:
         for i, (c, d) in enumerate(zip(caps, self.distances)):
             v, _ = pixel_rays(c.K, shape, c.dist)
             T = c.taps.astype(np.float64).sum(axis=0)                  # (4, H, W)
-            sat = np.any(c.taps >= calib.saturation_dn, axis=(0, 1))
+            sat = np.any(c.taps >= saturation_for(c, calib), axis=(0, 1))
             dev = T - T.mean(axis=0)
             a = np.sqrt(0.5 * np.sum(dev * dev, axis=0))               # = |z| for any order
             # dark pixels (beyond the board, black patches) carry little phase information

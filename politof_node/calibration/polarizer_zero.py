@@ -24,7 +24,7 @@ import numpy as np
 from ..capture import Capture, distinct_angles_mod180
 from ..config import Calibration
 from ..phasor import phasor_parts
-from .common import CalibrationError, Measured, Result, single_frequency
+from .common import CalibrationError, Measured, Result, saturation_for, single_frequency
 
 PROCEDURE = "polarizer-zero"
 
@@ -46,7 +46,7 @@ def _coefficients(cap: Capture, calib: Calibration):
     A = s.shape[0]
     coef = np.linalg.pinv(M) @ s.reshape(A, -1).astype(np.float64)  # (3, N)
     H, W = c.shape
-    sat = np.any(c.taps >= calib.saturation_dn, axis=(0, 1)).ravel()
+    sat = np.any(c.taps >= saturation_for(c, calib), axis=(0, 1)).ravel()
     coef[:, sat] = 0.0
     return (coef[1] + 1j * coef[2]).reshape(H, W), coef[0].reshape(H, W)
 

@@ -75,25 +75,51 @@ def calibration_updates(rc, alpha: bool = True, k0: bool = True) -> dict:
     return updates
 
 
+def _object_masks(use, calib: Calibration, settings: Settings, region: str, min_snr: float,
+                  walls, wall_margin_m: float):
+    """Object pixels of each (name, capture, depth, reference) (:func:`.scoring.object_mask`):
+    the fog-free reference capture's cross frame decides the signal when there is one."""
+    from ..regions import paper_crop
+    from ..methods import make_context
+    from .scoring import object_mask
+    masks = []
+    for name, cap, depth, ref in use:
+        ctx = make_context(cap, calib, settings)
+        frame = ctx.pair.cross
+        sat = frame.saturated
+        if isinstance(ref, Capture):
+            rc = make_context(ref, calib, settings)
+            frame, sat = rc.pair.cross, sat | rc.pair.cross.saturated
+        masks.append(object_mask(depth, ctx.geometry, ctx.calib, ctx.settings, frame, sat,
+                                 min_snr, walls, wall_margin_m,
+                                 paper_crop(cap.shape) if region == "paper" else None))
+    return masks
+
+
 def calibrate_robust(items: Sequence[Tuple[str, Capture, object]], calib: Calibration,
                      settings: Settings, rs=None, region: str = "paper",
                      fit_alpha: bool = True, fit_k0: bool = True, fit_delay: bool = True,
                      degree: int = 2, k0_range=(0.60, 0.72), alphas=(0.2, 0.4, 0.6, 0.8),
-                     log=None) -> Result:
+                     log=None, min_snr: float = 10.0, walls=(),
+                     wall_margin_m: float = 0.03) -> Result:
     """Fit the robust estimator's constants on ``items`` = (name, fog capture, reference:
     depth array [m] or fog-free capture).
 
     ``rs``: the robust options the constants are fitted for (default
     :func:`~politof_node.estimator.robust_settings_for` of ``calib``; its k0_in_fog and
     delay are refitted, not used); ``region``: 'paper' (the seed paper's centre crop, as the
-    ablation scores) or 'full'. Returns a :class:`Result` whose updates are the
-    :class:`Calibration` keys (alpha only if ``fit_alpha``) and whose ``details['robust']`` is
-    the :class:`~.robust_fit.RobustCalibration`.
+    ablation scores) or 'full', within which only object pixels are scored
+    (:func:`.scoring.object_mask` with ``min_snr``, ``walls``, ``wall_margin_m``). Returns a
+    :class:`Result` whose updates are the :class:`Calibration` keys (alpha only if
+    ``fit_alpha``) and whose ``details['robust']`` is the
+    :class:`~.robust_fit.RobustCalibration`. Refused (:class:`CalibrationError`): too few
+    object pixels, a constant at a bound of what it may be, and a fit whose held-out RMSE
+    is not below the RMSE without it.
     """
-    from ..regions import paper_crop
     from ..methods import make_context
     from ..estimator import robust_settings_for
     from .robust_fit import calibrate
+    from .scoring import check_pixels
     if region not in ("paper", "full"):
         raise CalibrationError(PROCEDURE, f"region: 'paper' or 'full', got {region!r}")
     rs = robust_settings_for(calib) if rs is None else rs
@@ -111,39 +137,49 @@ def calibrate_robust(items: Sequence[Tuple[str, Capture, object]], calib: Calibr
         if make_context(cap, calib, settings).pair.parallel is None:
             raise CalibrationError(PROCEDURE, f"{name}: needs a parallel (or fitted) frame "
                                               "besides the cross frame; capture --angles 90,0")
-        use.append((name, cap, depth))
+        use.append((name, cap, depth, ref))
     if not use:
         raise CalibrationError(PROCEDURE, "no foggy capture to fit on (captures without fog "
                                           "are left out); give captures of known scenes "
                                           "through fog")
-    rc = calibrate(use, calib, settings, rs.with_(k0_in_fog=None, forward_delay=None),
-                   mask_fn=paper_crop if region == "paper" else None, alphas=alphas,
+    masks = _object_masks(use, calib, settings, region, min_snr, walls, wall_margin_m)
+    check_pixels(PROCEDURE, [u[0] for u in use], masks)
+    rc = calibrate([u[:3] for u in use], calib, settings,
+                   rs.with_(k0_in_fog=None, forward_delay=None), masks=masks, alphas=alphas,
                    k0_range=k0_range, fit_alpha=fit_alpha, fit_k0=fit_k0,
                    fit_delay=fit_delay, degree=degree, log=log)
     if not np.isfinite(rc.rmse_cm):
         raise CalibrationError(PROCEDURE, "the estimator gave no depth on the scored pixels "
                                           "of any capture")
+    if not rc.heldout_cm < rc.heldout_none_cm:
+        raise CalibrationError(PROCEDURE, f"the fit is no better than no calibration on the "
+                                          f"pixels it was not fitted to: held-out RMSE "
+                                          f"{rc.heldout_cm:.2f} cm with it, "
+                                          f"{rc.heldout_none_cm:.2f} cm without "
+                                          f"({rc.folds} folds); nothing written")
     updates = calibration_updates(rc, alpha=fit_alpha, k0=fit_k0)
+    n_px = int(sum(np.count_nonzero(m) for m in masks))
     measured = [
-        Measured("alpha", float(rc.alpha), note="fitted" if fit_alpha else "kept"),
-        Measured("k0_in_fog", float(rc.k0_in_fog),
+        Measured("alpha", float(rc.alpha), "", rc.alpha_se if fit_alpha else None,
+                 note="fitted" if fit_alpha else "kept"),
+        Measured("k0_in_fog", float(rc.k0_in_fog), "", rc.k0_in_fog_se if fit_k0 else None,
                  note="fitted" if fit_k0 else "not fitted: k0 is used"),
         Measured("forward_delay_coeffs_m", [float(c) for c in rc.delay.coeffs_m], "m",
-                 note=("tau <= %.3f" % rc.delay.tau_max) if rc.delay.coeffs_m
+                 note=(("tau <= %.3f; +- " % rc.delay.tau_max)
+                       + ", ".join(f"{c:.2g}" for c in rc.delay_se_m)) if rc.delay.coeffs_m
                  else ("not fitted" if not fit_delay else "no table lowers the RMSE")),
         Measured("depth RMSE", float(rc.rmse_cm), "cm",
                  note=f"before the delay table {rc.rmse_cm_before_delay:.2f} cm; "
-                      f"{len(use)} captures, {region} region"),
+                      f"{len(use)} captures, {n_px} object pixels, {region} region"),
+        Measured("held-out RMSE", float(rc.heldout_cm), "cm",
+                 note=f"{rc.heldout_none_cm:.2f} cm without the calibration; leave-one-out "
+                      f"over {rc.folds} {'captures' if len(use) >= 3 else 'image quadrants'}"),
     ]
     warnings: List[str] = []
     if skipped:
         warnings.append(f"left out {len(skipped)} capture(s) without fog: {', '.join(skipped)}")
-    if fit_k0 and (min(abs(rc.k0_in_fog - k0_range[0]), abs(rc.k0_in_fog - k0_range[1]))
-                   < 0.005):
-        warnings.append(f"k0_in_fog {rc.k0_in_fog:.4f} is at the edge of the searched range "
-                        f"{k0_range[0]}-{k0_range[1]}: widen --k0-range")
     if fit_alpha:
         warnings.append("alpha is fitted for the robust estimator's depth; it replaces the "
                         "value of `politof calibrate alpha` (--no-alpha keeps it)")
-    return Result(PROCEDURE, updates, measured, warnings, details={"robust": rc,
-                                                                     "skipped": skipped})
+    return Result(PROCEDURE, updates, measured, warnings,
+                  details={"robust": rc, "skipped": skipped, "masks": masks})

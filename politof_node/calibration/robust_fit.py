@@ -18,9 +18,12 @@ reference depth measured without fog, as the paper's protocol does):
   polynomial without constant term, ``dL = sum_k c_k tau^k`` [m of path], fitted to the path
   errors of calibration pixels; the estimator subtracts it.
 
-:func:`calibrate` fits ``k0_in_fog`` (golden section), alpha (grid) and the delay table for a
-given estimator configuration and returns a :class:`RobustCalibration`, saved and loaded as
-YAML.
+:func:`calibrate` fits ``k0_in_fog`` and alpha (searches that widen rather than stop at a
+bound, :func:`.scoring.minimize_1d`) and the delay table for a given estimator configuration
+on the pixels it is given (the object pixels, :func:`.scoring.object_mask`), repeats the fit
+leaving out each capture (or image quadrant) in turn, and returns a
+:class:`RobustCalibration` with each constant's jackknife uncertainty and the held-out depth
+RMSE with and without the calibration; saved and loaded as YAML.
 """
 from __future__ import annotations
 
@@ -36,13 +39,17 @@ from ..config import Calibration, Settings
 from ..estimator import (ForwardDelayTable, RobustDescatterer, apply_wiggle,
                          estimate_state_robust)
 from ..methods import make_context
+from .scoring import fold_units, jackknife_se, minimize_1d
 
 
 @dataclass
 class RobustCalibration:
     """``alpha`` and ``k0_in_fog`` for eq. (16) and the forward-delay table, with the
     calibration's own figures: ``rmse_cm`` before the delay correction and after it,
-    ``captures`` used."""
+    ``captures`` used; the jackknife standard errors ``alpha_se``, ``k0_in_fog_se``,
+    ``delay_se_m`` (per coefficient); the held-out depth RMSE [cm] with the calibration
+    (``heldout_cm``) and without it (``heldout_none_cm``: the calibration's alpha, k0, no
+    table) over ``folds`` folds."""
 
     alpha: float
     k0_in_fog: float
@@ -50,6 +57,12 @@ class RobustCalibration:
     rmse_cm_before_delay: float = float("nan")
     rmse_cm: float = float("nan")
     captures: List[str] = field(default_factory=list)
+    alpha_se: float = float("nan")
+    k0_in_fog_se: float = float("nan")
+    delay_se_m: List[float] = field(default_factory=list)
+    heldout_cm: float = float("nan")
+    heldout_none_cm: float = float("nan")
+    folds: int = 0
 
     def apply(self, calib: Calibration, rs, delay: bool = True):
         """(Calibration with alpha, RobustSettings with k0_in_fog and, if ``delay``, the
@@ -63,7 +76,11 @@ class RobustCalibration:
                 "delay_coeffs_m": [float(c) for c in self.delay.coeffs_m],
                 "delay_tau_max": float(self.delay.tau_max),
                 "rmse_cm_before_delay": float(self.rmse_cm_before_delay),
-                "rmse_cm": float(self.rmse_cm), "captures": list(self.captures)}
+                "rmse_cm": float(self.rmse_cm), "captures": list(self.captures),
+                "alpha_se": float(self.alpha_se), "k0_in_fog_se": float(self.k0_in_fog_se),
+                "delay_se_m": [float(c) for c in self.delay_se_m],
+                "heldout_cm": float(self.heldout_cm),
+                "heldout_none_cm": float(self.heldout_none_cm), "folds": int(self.folds)}
 
     @classmethod
     def from_dict(cls, d: dict) -> "RobustCalibration":
@@ -72,7 +89,13 @@ class RobustCalibration:
                                            float(d.get("delay_tau_max", 0.0))),
                    rmse_cm_before_delay=float(d.get("rmse_cm_before_delay", float("nan"))),
                    rmse_cm=float(d.get("rmse_cm", float("nan"))),
-                   captures=list(d.get("captures", [])))
+                   captures=list(d.get("captures", [])),
+                   alpha_se=float(d.get("alpha_se", float("nan"))),
+                   k0_in_fog_se=float(d.get("k0_in_fog_se", float("nan"))),
+                   delay_se_m=[float(c) for c in d.get("delay_se_m", [])],
+                   heldout_cm=float(d.get("heldout_cm", float("nan"))),
+                   heldout_none_cm=float(d.get("heldout_none_cm", float("nan"))),
+                   folds=int(d.get("folds", 0)))
 
     def save(self, path) -> Path:
         """Write as YAML (atomically, the previous file kept: config.replace_file)."""
@@ -85,102 +108,169 @@ class RobustCalibration:
         return cls.from_dict(yaml.safe_load(Path(path).read_text()))
 
 
-def _golden(f: Callable[[float], float], a: float, b: float, tol: float):
-    """Minimum of a unimodal f on [a, b] (golden-section search); returns (x, f(x))."""
-    gr = (np.sqrt(5) - 1) / 2
-    c, d = b - gr * (b - a), a + gr * (b - a)
-    fc, fd = f(c), f(d)
-    while b - a > tol:
-        if fc < fd:
-            b, d, fd = d, c, fc
-            c = b - gr * (b - a)
-            fc = f(c)
-        else:
-            a, c, fc = c, d, fd
-            d = a + gr * (b - a)
-            fd = f(d)
-    return (c, fc) if fc < fd else (d, fd)
+#: what k0_in_fog and alpha may be: the searches widen up to these and refuse a value on them
+K0_LIMITS = (0.30, 1.00)
+ALPHA_LIMITS = (0.02, 0.98)
+
+
+@dataclass
+class _Prepared:
+    """One capture ready to descatter: its context, state (sigma depends on neither alpha
+    nor k0), reference depth [m] and scored pixels."""
+
+    name: str
+    ctx: object
+    state: object
+    ref: np.ndarray
+    mask: np.ndarray
+
+
+def _descatter(p: _Prepared, rs, alpha: float, k0f: float, delay=None):
+    s = dataclasses.replace(p.state, alpha=alpha, sigma_i=alpha * p.state.sigma, k0=k0f)
+    cal = dataclasses.replace(p.ctx.calib, alpha=alpha)
+    d = RobustDescatterer(p.ctx.geometry, cal, p.ctx.settings,
+                          rs.with_(k0_in_fog=k0f, forward_delay=delay))
+    d.set_state(s)
+    return s, cal, d.descatter(p.ctx.pair.cross, confidence=False)
+
+
+def _score(prepared, sel, rs, alpha, k0f, delay=None) -> float:
+    """Mean over the captures of the depth RMSE [m] on their scored pixels within ``sel``
+    (one mask or None per capture; None: all)."""
+    errs = []
+    for p, m in zip(prepared, sel):
+        if m is not None and not np.any(m):
+            continue
+        _, _, out = _descatter(p, rs, alpha, k0f, delay)
+        ok = p.mask & np.isfinite(out.depth) & (True if m is None else m)
+        e = out.depth[ok] - p.ref[ok]
+        if e.size:
+            errs.append(float(np.sqrt(np.mean(e * e))))
+    return float(np.mean(errs)) if errs else float("nan")
+
+
+def _delay_samples(prepared, sel, rs, alpha, k0f):
+    """(tau, path error [m]) of the scored pixels, before any delay table."""
+    taus, dls = [], []
+    for p, m in zip(prepared, sel):
+        if m is not None and not np.any(m):
+            continue
+        s, cal, out = _descatter(p, rs, alpha, k0f)
+        if not s.valid:
+            continue
+        ok = p.mask & np.isfinite(out.depth) & (True if m is None else m)
+        g = p.ctx.geometry
+        L_ref = g.phase_from_depth(p.ref)[ok] * g.mpr
+        L_est = apply_wiggle(out.phase[ok] * g.mpr, cal)
+        taus.append(s.sigma * (out.phase[ok] - g.phi0[ok]))
+        dls.append(L_est - L_ref)
+    cat = (lambda v: np.concatenate(v) if v else np.zeros(0))
+    return cat(taus), cat(dls)
+
+
+def _fit(prepared, sel, calib, rs, alphas, k0_range, k0_tol, fit_alpha, fit_k0, fit_delay,
+         degree, log):
+    """(alpha, k0_in_fog, delay table, RMSE before the table, after) on ``sel``."""
+    def score(a, k, delay=None):
+        return _score(prepared, sel, rs, a, k, delay)
+
+    alpha, k0f = float(calib.alpha), float(calib.k0)
+    if fit_k0:
+        k0f, best, rng = minimize_1d(lambda k: score(alpha, k), *k0_range, K0_LIMITS, k0_tol,
+                                     "k0_in_fog", "robust")
+        if log:
+            log(f"k0_in_fog {k0f:.4f} at alpha {alpha:.2f} (searched {rng[0]:.3f}-"
+                f"{rng[1]:.3f}): {100 * best:.2f} cm")
+    else:
+        best = score(alpha, k0f)
+    if fit_alpha:
+        alpha, best, rng = minimize_1d(lambda a: score(a, k0f), min(alphas), max(alphas),
+                                       ALPHA_LIMITS, 0.005, "alpha", "robust",
+                                       n_grid=max(len(alphas), 5))
+        if log:
+            log(f"alpha {alpha:.3f} (searched {rng[0]:.2f}-{rng[1]:.2f}): {100 * best:.2f} cm")
+        if fit_k0:
+            k0f, best, _ = minimize_1d(lambda k: score(alpha, k), k0f - 0.02, k0f + 0.02,
+                                       K0_LIMITS, k0_tol / 2, "k0_in_fog", "robust", n_grid=5)
+            if log:
+                log(f"k0_in_fog {k0f:.4f} at alpha {alpha:.3f}: {100 * best:.2f} cm")
+    table, after = ForwardDelayTable([], 0.0), best
+    if fit_delay:
+        tau, dL = _delay_samples(prepared, sel, rs, alpha, k0f)
+        cand = ForwardDelayTable.fit(tau, dL, degree)
+        v = score(alpha, k0f, cand) if cand.coeffs_m else best
+        if log:
+            log(f"delay {cand.coeffs_m} m (tau <= {cand.tau_max:.2f}): {100 * v:.2f} cm")
+        if v < best:
+            table, after = cand, v
+    return alpha, float(k0f), table, best, after
+
+
+def _left_out(units, k, n):
+    """(training selection, held-out selection) per capture for leaving out unit ``k``."""
+    ci, q = units[k]
+    if ci is not None:
+        train = [np.zeros(1, bool) if i == ci else None for i in range(n)]
+        held = [None if i == ci else np.zeros(1, bool) for i in range(n)]
+        return train, held
+    return [~q] * n, [q] * n
 
 
 def calibrate(items: Sequence[Tuple[str, object, np.ndarray]], calib: Calibration,
               settings: Settings, rs, mask_fn=None, alphas=(0.2, 0.4, 0.6, 0.8),
               k0_range=(0.60, 0.72), k0_tol: float = 0.002, fit_alpha: bool = True,
               fit_k0: bool = True, fit_delay: bool = True, degree: int = 2,
-              log=None) -> RobustCalibration:
+              log=None, masks=None, folds: bool = True) -> RobustCalibration:
     """Calibrate ``k0_in_fog``, alpha and the delay table for estimator options ``rs``.
 
     ``items``: (name, Capture, reference depth (H, W) [m]) of foggy captures of calibration
-    scenes; ``mask_fn(shape)`` the pixels scored (default: all). Objective: mean RMSE of
-    depth over the captures. The per-capture scattering states are estimated once (sigma
-    depends on neither alpha nor k0). ``fit_k0=False`` keeps ``calib.k0`` (the dark-room
-    value), ``fit_delay=False`` fits no table. The fog test is off while calibrating (the
-    captures are foggy by construction).
+    scenes; the pixels scored: ``masks`` (one (H, W) bool per capture, e.g.
+    :func:`.scoring.object_mask`), and within them ``mask_fn(shape)`` (default: all).
+    Objective: mean RMSE of depth over the captures. ``fit_k0=False`` keeps ``calib.k0``
+    (the dark-room value), ``fit_delay=False`` fits no table. ``alphas`` and ``k0_range``
+    are where the searches start; they widen past them (to :data:`ALPHA_LIMITS`,
+    :data:`K0_LIMITS`) rather than return a value at their ends, and a value at a limit
+    raises :class:`.scoring.AtBoundError`. ``folds``: also fit leaving out each capture (three
+    or more) or image quadrant, for the jackknife uncertainties and the held-out RMSE. The
+    fog test is off while calibrating (the captures are foggy by construction).
     """
     rs = rs.with_(forward_delay=None, fog_test=False)
     prepared = []
-    for name, cap, ref in items:
+    for i, (name, cap, ref) in enumerate(items):
         ctx = make_context(cap, calib, settings)
-        st = estimate_state_robust(ctx.pair.parallel, ctx.pair.cross, ctx.geometry, calib,
-                                   settings, rs)
+        st = estimate_state_robust(ctx.pair.parallel, ctx.pair.cross, ctx.geometry, ctx.calib,
+                                   ctx.settings, rs)
         m = np.isfinite(ref)
+        if masks is not None:
+            m &= masks[i]
         if mask_fn is not None:
             m &= mask_fn(ref.shape)
-        prepared.append((name, ctx, st, ref, m))
-
-    def run(alpha, k0f, delay=None, collect=False):
-        errs, taus, dls = [], [], []
-        r = rs.with_(k0_in_fog=k0f, forward_delay=delay)
-        for name, ctx, st, ref, m in prepared:
-            s = dataclasses.replace(st, alpha=alpha, sigma_i=alpha * st.sigma, k0=k0f)
-            cal = dataclasses.replace(ctx.calib, alpha=alpha)
-            d = RobustDescatterer(ctx.geometry, cal, ctx.settings, r)
-            d.set_state(s)
-            out = d.descatter(ctx.pair.cross, confidence=False)
-            ok = m & np.isfinite(out.depth)
-            e = out.depth[ok] - ref[ok]
-            errs.append(float(np.sqrt(np.mean(e * e))) if e.size else float("nan"))
-            if collect and s.valid:
-                g = ctx.geometry
-                L_ref = g.phase_from_depth(ref)[ok] * g.mpr
-                L_est = apply_wiggle(out.phase[ok] * g.mpr, cal)    # before the delay
-                taus.append(s.sigma * (out.phase[ok] - g.phi0[ok]))
-                dls.append(L_est - L_ref)
-        val = float(np.nanmean(errs))
-        if collect:
-            return val, np.concatenate(taus) if taus else np.zeros(0), \
-                np.concatenate(dls) if dls else np.zeros(0)
-        return val
-
-    alpha = float(calib.alpha)
-    k0f = float(calib.k0)
-    if fit_k0:
-        k0f, best = _golden(lambda k: run(alpha, k), *k0_range, k0_tol)
-        if log:
-            log(f"k0_in_fog {k0f:.4f} at alpha {alpha:.2f}: {100 * best:.2f} cm")
-    else:
-        best = run(alpha, k0f)
-    if fit_alpha:
-        for a in alphas:
-            v = run(a, k0f)
-            if log:
-                log(f"alpha {a:.2f}: {100 * v:.2f} cm")
-            if v < best:
-                alpha, best = float(a), v
-        if fit_k0:
-            lo, hi = max(k0_range[0], k0f - 0.02), min(k0_range[1], k0f + 0.02)
-            k0f, best = _golden(lambda k: run(alpha, k), lo, hi, k0_tol / 2)
-            if log:
-                log(f"k0_in_fog {k0f:.4f} at alpha {alpha:.2f}: {100 * best:.2f} cm")
-    table = ForwardDelayTable([], 0.0)
-    after = best
-    if fit_delay:
-        _, tau, dL = run(alpha, k0f, collect=True)
-        cand = ForwardDelayTable.fit(tau, dL, degree)
-        v = run(alpha, k0f, delay=cand) if cand.coeffs_m else best
-        if log:
-            log(f"delay {cand.coeffs_m} m (tau <= {cand.tau_max:.2f}): {100 * v:.2f} cm")
-        if v < best:
-            table, after = cand, v
-    return RobustCalibration(alpha=alpha, k0_in_fog=float(k0f), delay=table,
-                             rmse_cm_before_delay=100 * best, rmse_cm=100 * after,
-                             captures=[p[0] for p in prepared])
+        prepared.append(_Prepared(name, ctx, st, ref, m))
+    n = len(prepared)
+    args = (calib, rs, alphas, k0_range, k0_tol, fit_alpha, fit_k0, fit_delay, degree)
+    alpha, k0f, table, best, after = _fit(prepared, [None] * n, *args, log)
+    rc = RobustCalibration(alpha=alpha, k0_in_fog=float(k0f), delay=table,
+                           rmse_cm_before_delay=100 * best, rmse_cm=100 * after,
+                           captures=[p.name for p in prepared])
+    if not folds:
+        return rc
+    units = fold_units(n, prepared[0].ref.shape)
+    fa, fk, fd, held, none = [], [], [], [], []
+    for k in range(len(units)):
+        train, test = _left_out(units, k, n)
+        a, kf, tb, _, _ = _fit(prepared, train, *args, None)
+        fa.append(a)
+        fk.append(kf)
+        c = list(tb.coeffs_m) + [0.0] * (degree - len(tb.coeffs_m))
+        fd.append(c[:degree])
+        held.append(_score(prepared, test, rs, a, kf, tb if tb.coeffs_m else None))
+        none.append(_score(prepared, test, rs, float(calib.alpha), float(calib.k0)))
+    rc.alpha_se = jackknife_se(fa) if fit_alpha else 0.0
+    rc.k0_in_fog_se = jackknife_se(fk) if fit_k0 else 0.0
+    if table.coeffs_m:
+        fd = np.asarray(fd)
+        rc.delay_se_m = [jackknife_se(fd[:, j]) for j in range(len(table.coeffs_m))]
+    rc.heldout_cm = 100 * float(np.nanmean(held))
+    rc.heldout_none_cm = 100 * float(np.nanmean(none))
+    rc.folds = len(units)
+    return rc

@@ -137,6 +137,7 @@ def cmd_process(a) -> int:
     from ..dehaze import dehaze
     from ..evaluate import depth_metrics
     from ..methods import get_method, make_context
+    from ..sensor_constants import resolve as resolve_sensor_constants
     cal = load_calibration(a.config)
     st = load_settings(a.settings)
     cap = load_capture(a.capture)
@@ -147,6 +148,7 @@ def cmd_process(a) -> int:
         dh = dehaze(ctx.pair.parallel.s, ctx.pair.cross.s, st.dehaze_P, st.dehaze_A_inf)
     files = write_outputs(a.out, cap, out, ctx.geometry, dh)
     print(f"{a.method}: wrote {len(files)} files to {a.out}")
+    print(f"  {resolve_sensor_constants(cap.meta, cal, st).line()}")
     if out.state is not None:
         s = out.state
         print(f"  scattering state: sigma {s.sigma:.4f}/rad, sigma_i {s.sigma_i:.4f}/rad, "

@@ -7,7 +7,9 @@ captures (docs/CALIBRATION.md has the procedures, the captures each needs and th
     politof calibrate k0 dark*.npz --out calibration.yaml
     politof calibrate fog-geometry --start 0.30 --end 1.0 --out calibration.yaml
     politof calibrate alpha fog*.npz --reference ref*.npz --out calibration.yaml
+    politof calibrate alpha --scenes fog_scene*.npz --reference depth*.npy --out calibration.yaml
     politof calibrate polarizer-zero sweep.npz --out calibration.yaml
+    politof calibrate noise static*.npz --out calibration.yaml
     politof calibrate robust fog*.npz --reference ref*.npz --out calibration.yaml
 
 Each procedure reads the calibration the captures are interpreted with from ``--out`` when
@@ -119,12 +121,44 @@ def cmd_fog_geometry(a) -> int:
     return _finish(a, r)
 
 
+def _walls(a) -> list:
+    from ..calibration.scoring import WallPlane
+    return [WallPlane.parse(w) for w in (a.walls or [])]
+
+
+def _scene_items(procedure, files, references) -> list:
+    """(name, capture, reference or None) per capture file; references one per capture."""
+    from ..calibration.robust import load_reference
+    if references and len(references) != len(files):
+        raise CalibrationError(procedure, f"{len(references)} references for {len(files)} "
+                                          "captures; give one per capture, same order")
+    refs = [load_reference(r) for r in references] if references else [None] * len(files)
+    return [(f.stem, load_capture(f), r) for f, r in zip(files, refs)]
+
+
 def cmd_alpha(a) -> int:
     from ..calibration.alpha import calibrate_alpha
     calib = load_base(a.out, a.config)
+    if a.scenes:
+        from ..calibration.alpha_scenes import calibrate_alpha_scenes
+        from ..config import load_settings
+        items = _scene_items("alpha", capture_files(a.captures), a.reference)
+        r = calibrate_alpha_scenes(items, calib, load_settings(a.settings), min_snr=a.min_snr,
+                                   walls=_walls(a))
+        return _finish(a, r)
+    if not a.reference:
+        raise CalibrationError("alpha", "--reference (fog-free captures of the striped board, "
+                                        "one per fog capture) is needed without --scenes")
     leak = 0.0 if a.extinction_ratio is None else 1.0 / a.extinction_ratio
     r = calibrate_alpha(_captures(a.captures), _captures(a.reference), calib, a.distances,
                         leak=leak, fit_entry_dop=a.fit_entry_dop)
+    return _finish(a, r)
+
+
+def cmd_noise(a) -> int:
+    from ..calibration.noise import calibrate_noise
+    calib = load_base(a.out, a.config)
+    r = calibrate_noise(_captures(a.captures), calib, black_level_dn=a.black_level)
     return _finish(a, r)
 
 
@@ -161,6 +195,7 @@ def cmd_robust(a) -> int:
     r = calibrate_robust(items, calib, settings, region=a.region, fit_alpha=not a.no_alpha,
                          fit_k0=not a.no_k0, fit_delay=not a.no_delay, degree=a.degree,
                          k0_range=tuple(a.k0_range), alphas=tuple(a.alphas),
+                         min_snr=a.min_snr, walls=_walls(a),
                          log=(lambda m: print(f"  {m}", file=sys.stderr)) if a.verbose else None)
     if a.save_robust and not a.dry_run:
         print(f"wrote {r.details['robust'].save(a.save_robust)} (RobustCalibration)")
@@ -183,6 +218,15 @@ def add_commands(sub) -> None:
         q.add_argument("--dry-run", action="store_true", help="measure and print, write nothing")
         q.add_argument("--force", action="store_true",
                        help="write a fit the procedure doubts (e.g. k0 through fog)")
+
+    def scored(q):
+        q.add_argument("--min-snr", type=float, default=10.0,
+                       help="object pixels: target-light amplitude over its noise at least this "
+                            "(default 10)")
+        q.add_argument("--walls", nargs="+", default=None, metavar="AXIS=M",
+                       help="chamber wall planes in the optical frame, e.g. x=-0.35 x=0.35 "
+                            "y=0.19 y=-0.19 (the back wall is the calibration's fog_end); "
+                            "their pixels are not scored")
 
     def flat(q):
         q.add_argument("--distances", type=float_list, default=None,
@@ -248,8 +292,15 @@ def add_commands(sub) -> None:
     q = procs.add_parser("alpha", help="sigma_i/sigma from a striped board through fog at "
                                        "several distances")
     common(q)
-    q.add_argument("--reference", nargs="+", required=True,
-                   help="captures without fog, one per fog capture, same order")
+    q.add_argument("--reference", nargs="+", default=None,
+                   help="captures without fog, one per fog capture, same order (with --scenes: "
+                        "depth [m] .npy or fog-free captures; default the captures' depth_gt)")
+    q.add_argument("--scenes", action="store_true",
+                   help="fog captures of any scenes of known depth (no striped board): alpha "
+                        "fitted to the estimator's depth on their object pixels")
+    q.add_argument("--settings", default=None,
+                   help="estimator YAML for --scenes (default config/processing.yaml)")
+    scored(q)
     q.add_argument("--distances", type=float_list, default=None,
                    help="board distance per capture pair [m] (default: metadata, else measured)")
     q.add_argument("--extinction-ratio", type=float, default=None,
@@ -257,6 +308,13 @@ def add_commands(sub) -> None:
     q.add_argument("--fit-entry-dop", action="store_true",
                    help="fit the backscatter's degree of polarization at the opening (default: 1)")
     q.set_defaults(fn=cmd_alpha)
+
+    q = procs.add_parser("noise", help="conversion gain and read noise by photon transfer "
+                                       "from repeated frames of a static scene")
+    common(q)
+    q.add_argument("--black-level", type=float, default=None,
+                   help="the sensor's black level [DN] (default: the captures' metadata, else 0)")
+    q.set_defaults(fn=cmd_noise)
 
     q = procs.add_parser("polarizer-zero", help="stage angle of parallel polarizers from an "
                                                 "angle sweep")
@@ -276,15 +334,19 @@ def add_commands(sub) -> None:
     q.add_argument("--settings", default=None,
                    help="estimator YAML (default config/processing.yaml)")
     q.add_argument("--region", choices=["paper", "full"], default="paper",
-                   help="pixels scored: the seed paper's centre crop (default) or all")
+                   help="pixels scored: the object pixels of the seed paper's centre crop "
+                        "(default) or of the whole image")
+    scored(q)
     q.add_argument("--no-alpha", action="store_true", help="keep the calibration's alpha")
     q.add_argument("--no-k0", action="store_true", help="no k0_in_fog (eq. (16) uses k0)")
     q.add_argument("--no-delay", action="store_true", help="no forward-delay table")
     q.add_argument("--degree", type=int, default=2, help="delay polynomial degree (default 2)")
     q.add_argument("--k0-range", type=float_list, default=[0.60, 0.72],
-                   help="interval searched for k0_in_fog (default 0.60,0.72)")
+                   help="interval the k0_in_fog search starts on; it widens (to 0.3-1.0) "
+                        "while the minimum is at an end (default 0.60,0.72)")
     q.add_argument("--alphas", type=float_list, default=[0.2, 0.4, 0.6, 0.8],
-                   help="alpha grid (default 0.2,0.4,0.6,0.8)")
+                   help="alpha grid the search starts on; it widens (to 0.02-0.98) while the "
+                        "minimum is at an end (default 0.2,0.4,0.6,0.8)")
     q.add_argument("--save-robust", default=None,
                    help="also save the fit as a RobustCalibration YAML (with its RMSE figures)")
     q.add_argument("--verbose", action="store_true", help="print the fit's steps")

@@ -31,6 +31,7 @@ from ..estimator.flags import LOW_CONFIDENCE
 from ..estimator.state import ScatteringState
 from ..geometry import Geometry
 from ..phasor import Frame, PolarizerPair, polarizer_pair
+from ..sensor_constants import bind
 
 
 class NeedsParallelFrame(ValueError):
@@ -214,9 +215,12 @@ def geometry_for(cap, calib: Calibration, settings: Settings,
 def make_context(cap: Capture, calib: Calibration, settings: Settings,
                  state: Optional[ScatteringState] = None,
                  fmod_hz: Optional[float] = None) -> MethodContext:
-    """Context at one frequency (default: the multi-frequency capture's nearest to 80 MHz)."""
+    """Context at one frequency (default: the multi-frequency capture's nearest to 80 MHz),
+    with the sensor constants of the capture (:func:`politof_node.sensor_constants.bind`:
+    the calibration's, else the capture's metadata's, else the defaults)."""
     if fmod_hz is None and cap.multi_frequency:
         fmod_hz = float(cap.frequencies_hz[np.argmin(np.abs(cap.frequencies_hz - 80e6))])
+    calib, settings, _ = bind(cap.meta, calib, settings)
     pair = polarizer_pair(cap, calib, fmod_hz)
     f = fmod_hz if fmod_hz is not None else float(cap.frequencies_hz[0])
     return MethodContext(capture=cap, pair=pair, geometry=geometry_for(cap, calib, settings, f),

@@ -609,5 +609,11 @@ def main(argv=None) -> int:
         rospy.logfatal(f"processing_node: {e}")
         return 2
     rospy.loginfo(f"processing_node: method {cfg.method}, waiting for {node.sub.resolved_name}")
+    sc = node.core.sensor_constants
+    rospy.loginfo(f"processing_node: gain {sc.gain_dn_per_e:.5g} DN/e- "
+                  f"({sc.source_of('gain_dn_per_e')}), read noise {sc.read_noise_dn:.4g} DN "
+                  f"({sc.source_of('read_noise_dn')}); saturation "
+                  + (f"{calib.saturation_dn:g} DN (calibration)"
+                     if calib.saturation_dn is not None else "from each taps message"))
     rospy.spin()
     return 0
