@@ -48,8 +48,18 @@ def stream(caps, order=(0, 1, 2, 3)):
     return out
 
 
+def _stating_noise(cal, st):
+    """``cal`` stating the settings' noise model: the taps messages carry no gain or read
+    noise, so the node takes them from the calibration (else the settings) where the offline
+    tools would read the capture's metadata."""
+    import dataclasses
+    return dataclasses.replace(cal, gain_dn_per_e=st.gain_dn_per_e,
+                               read_noise_dn=st.read_noise_dn)
+
+
 def test_first_pair_equals_core_method(caps):
-    cal, st = load_calibration(), load_settings()
+    st = load_settings()
+    cal = _stating_noise(load_calibration(), st)
     core = ProcessingCore(cal, st)
     fr = stream(caps[:1], order=(0, 3, 1, 2))
     assert core.process(fr[0], ALL) == []                       # cross held: no state yet
@@ -66,8 +76,8 @@ def test_first_pair_equals_core_method(caps):
 def test_robust_methods_take_the_cached_path_with_the_same_numbers(caps, method):
     import dataclasses
     # a calibration carrying the robust constants: the node must use them like the CLI does
-    cal = dataclasses.replace(load_calibration(), k0_in_fog=0.69)
     st = load_settings()
+    cal = dataclasses.replace(_stating_noise(load_calibration(), st), k0_in_fog=0.69)
     core = ProcessingCore(cal, st, method=method)
     assert core.robust.k0_in_fog == 0.69
     fr = stream(caps[:2])

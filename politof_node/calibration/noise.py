@@ -149,7 +149,7 @@ def calibrate_noise(caps: Sequence[Capture], calib: Calibration, n_bins: int = 4
     integer = bool(np.all(np.stack([f[0] for f in groups.values()]) % 1.0 == 0.0))
     q = QUANTIZATION_VAR_DN2 if integer else 0.0
     r2 = c0 - q
-    if r2 < -3.0 * c0_se:
+    if r2 < -3.0 * c0_se and chi2 <= 4.0:
         raise CalibrationError(PROCEDURE, f"the variance at the black level ({c0:.3g} DN^2) is "
                                           f"below the rounding's {q:.3g} DN^2: the black level "
                                           f"{black:g} DN is wrong (--black-level)")
