@@ -17,6 +17,7 @@ without fog (its cross-polarized depth), or the capture's own ``depth_gt``.
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import Sequence, Tuple
 
 import numpy as np
@@ -25,7 +26,7 @@ from ..capture import Capture
 from ..config import Calibration, Settings
 from ..estimator import Descatterer, estimate_state
 from .common import CalibrationError, Measured, Result
-from .scoring import (check_pixels, fold_units, jackknife_se, minimize_1d)
+from .scoring import check_pixels, fold_units, jackknife_se, minimize_1d
 
 PROCEDURE = "alpha"
 
@@ -117,7 +118,7 @@ def calibrate_alpha_scenes(items: Sequence[Tuple[str, Capture, object]], calib: 
         sel = [np.zeros(1, bool) if i == ci else None for i in range(n)] if ci is not None \
             else [~q] * n
         folds.append(_fit(prepared, sel, start)[0])
-    se = jackknife_se(folds)
+    se = math.hypot(jackknife_se(folds), 0.002 / math.sqrt(3))     # with the search's resolution
     before = _score(prepared, [None] * n, float(calib.alpha))
     n_px = int(sum(np.count_nonzero(p[3]) for p in prepared))
     sig = np.asarray([p[1].sigma for p in prepared])

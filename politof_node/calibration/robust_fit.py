@@ -28,6 +28,7 @@ RMSE with and without the calibration; saved and loaded as YAML.
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, List, Sequence, Tuple
@@ -265,8 +266,9 @@ def calibrate(items: Sequence[Tuple[str, object, np.ndarray]], calib: Calibratio
         fd.append(c[:degree])
         held.append(_score(prepared, test, rs, a, kf, tb if tb.coeffs_m else None))
         none.append(_score(prepared, test, rs, float(calib.alpha), float(calib.k0)))
-    rc.alpha_se = jackknife_se(fa) if fit_alpha else 0.0
-    rc.k0_in_fog_se = jackknife_se(fk) if fit_k0 else 0.0
+    # the searches' resolution (a uniform error within +-tol) adds to the folds' spread
+    rc.alpha_se = math.hypot(jackknife_se(fa), 0.005 / math.sqrt(3)) if fit_alpha else 0.0
+    rc.k0_in_fog_se = math.hypot(jackknife_se(fk), k0_tol / math.sqrt(3)) if fit_k0 else 0.0
     if table.coeffs_m:
         fd = np.asarray(fd)
         rc.delay_se_m = [jackknife_se(fd[:, j]) for j in range(len(table.coeffs_m))]

@@ -1,0 +1,116 @@
+"""The depth-fitted procedures (`calibrate robust`, `calibrate alpha --scenes`): object
+pixels only, uncertainties that cover the truth, and the refusals (too few pixels, a value at
+a bound, a fit worse than none), each with one clear message and no file written."""
+import numpy as np
+import pytest
+import yaml
+
+from model_capture import step_depth
+from test_realistic_fog import truncated_capture
+from politof_node import cli
+from politof_node.calibration.alpha_scenes import calibrate_alpha_scenes
+from politof_node.calibration.common import CalibrationError
+from politof_node.calibration.robust import calibrate_robust
+from politof_node.calibration.scoring import AtBoundError, WallPlane, minimize_1d
+from politof_node.capture import save_capture
+from politof_node.config import Calibration, load_calibration, load_settings, model_settings, to_dict
+from politof_node.estimator import RobustSettings
+from politof_node.sim.world import World
+
+RS = RobustSettings.off(regularization="none", truncate_sigma=True, truncate_iterations=3)
+SIM_WALLS = [WallPlane(0, -0.35), WallPlane(0, 0.35), WallPlane(1, 0.19), WallPlane(1, -0.19)]
+
+
+def _items(k0_target, sigmas=(0.6, 0.9, 1.2), noise=1.0):
+    d = step_depth()
+    return d, [(f"s{s}", truncated_capture(d, sigma=s, k0=0.71, k0_target=k0_target,
+                                           noise=noise, seed=i), d)
+               for i, s in enumerate(sigmas)]
+
+
+def test_k0_in_fog_is_recovered_within_its_jackknife_uncertainty():
+    z = []
+    for seed, truth in enumerate((0.66, 0.68, 0.70)):
+        d = step_depth()
+        items = [(f"s{s}", truncated_capture(d, sigma=s, k0=truth, noise=1.0,
+                                             seed=10 * seed + i), d)
+                 for i, s in enumerate((0.6, 0.9, 1.2))]
+        r = calibrate_robust(items, Calibration(fog_end=None), model_settings(), rs=RS,
+                             region="full", fit_alpha=False, fit_delay=False)
+        rc = r.details["robust"]
+        assert rc.folds == 3 and rc.k0_in_fog_se > 0
+        assert rc.heldout_cm < rc.heldout_none_cm
+        z.append((rc.k0_in_fog - truth) / max(rc.k0_in_fog_se, 1e-4))
+    assert np.all(np.abs(z) < 3.0), z
+
+
+def test_a_value_at_the_limit_of_the_search_is_refused():
+    with pytest.raises(AtBoundError, match="at the bound"):
+        minimize_1d(lambda x: x, 0.4, 0.6, (0.3, 1.0), 1e-3, "k0_in_fog", "robust")
+    # a minimum past the starting interval is found by widening, not returned at its end
+    x, _, rng = minimize_1d(lambda x: (x - 0.8) ** 2, 0.4, 0.6, (0.3, 1.0), 1e-4, "k", "robust")
+    assert x == pytest.approx(0.8, abs=1e-3) and rng[1] > 0.8
+
+
+def _cli_setup(tmp_path, items):
+    caps, refs = [], []
+    for name, cap, ref in items:
+        caps.append(str(save_capture(tmp_path / f"{name}.npz", cap)))
+        p = tmp_path / f"{name}_ref.npy"
+        np.save(p, ref)
+        refs.append(str(p))
+    settings = tmp_path / "model.yaml"
+    settings.write_text(yaml.safe_dump(to_dict(model_settings())))
+    out = tmp_path / "cal.yaml"
+    return caps, refs, settings, out
+
+
+def test_too_few_object_pixels_is_refused_and_nothing_written(tmp_path, capsys):
+    _, items = _items(0.68)
+    caps, refs, settings, out = _cli_setup(tmp_path, items)
+    assert cli.main(["calibrate", "robust", *caps, "--reference", *refs, "--out", str(out),
+                     "--settings", str(settings), "--region", "full", "--no-alpha",
+                     "--min-snr", "1e6"]) == 2
+    assert "too few object pixels" in capsys.readouterr().err
+    assert not out.exists()
+
+
+def test_a_fit_worse_than_no_calibration_is_refused_and_nothing_written(tmp_path, capsys):
+    # references that disagree from capture to capture (+-4 cm): what the fit learns from
+    # the others does not hold on the one left out
+    d, items = _items(None)
+    items = [(n, c, r + off) for (n, c, r), off in zip(items, (0.04, -0.04, 0.04))]
+    caps, refs, settings, out = _cli_setup(tmp_path, items)
+    assert cli.main(["calibrate", "robust", *caps, "--reference", *refs, "--out", str(out),
+                     "--settings", str(settings), "--region", "full", "--no-alpha"]) == 2
+    err = capsys.readouterr().err
+    assert "no better than no calibration" in err and "nothing written" in err
+    assert not out.exists()
+
+
+def test_walls_are_not_scored():
+    cap = World.from_params(scene=0, fog="thick", width=80, height=60, seed=0).capture()
+    cal, st = load_calibration(), load_settings()
+    r = calibrate_alpha_scenes([("s0", cap, None)], cal, st, walls=SIM_WALLS)
+    from politof_node.calibration.alpha_scenes import _prepare
+    (ctx, _, depth, mask), = _prepare([("s0", cap, None)], cal, st, 10.0, SIM_WALLS, 0.03)[0]
+    P = ctx.geometry.points(depth.astype(np.float32))
+    on_wall = (np.abs(np.abs(P[..., 0]) - 0.35) < 0.03) | (np.abs(P[..., 2] - 1.0) < 0.03)
+    assert on_wall.any() and not np.any(mask & on_wall)
+    assert np.isfinite(r.details["alpha_se"])
+
+
+def test_scene_alpha_follows_the_simulators_alpha_and_lowers_the_depth_error():
+    got = {}
+    for truth in (0.25, 0.6):
+        items = []
+        for sc in (0, 1, 2):
+            w = World.from_params(scene=sc, fog="thick", width=80, height=60, seed=sc,
+                                  alpha=truth)
+            items.append((f"s{sc}", w.capture(), None))
+        r = calibrate_alpha_scenes(items, load_calibration(), load_settings(),
+                                   walls=SIM_WALLS)
+        got[truth] = r.details
+        assert r.details["rmse_cm"] <= r.details["rmse_cm_before"]
+    # the fit moves with the simulator's alpha, each side of the calibration's 0.4
+    assert got[0.25]["alpha"] < 0.4 < got[0.6]["alpha"]
