@@ -141,3 +141,25 @@ def test_too_few_pixels_is_refused():
         angles_deg=(90.0, 0.0) * 2)
     with pytest.raises(CalibrationError, match="fewer than"):
         calibrate_noise([tiny], Calibration())
+
+
+@pytest.mark.parametrize("world", [(160, 120), (320, 240)])
+def test_frames_of_the_emulated_sensor_give_back_the_constants_it_states(tmp_path, world):
+    from politof_node.devices.emulators.simworld import reset_worlds
+    from politof_node.capture import load_capture
+    reset_worlds()
+    W, H = world
+    name = f"ptc{W}"
+    static = tmp_path / "static.npz"
+    rig = ["--stage", f"sim://stage?world={name}&time_scale=60", "--settle", "0",
+           "--binning", "4",                                       # 160x120 frames
+           "--sensor", f"sim://sensor?world={name}&scene=1&fog=none&width={W}&height={H}"]
+    assert cli.main(["capture", "--angles", "90,0,90,0,90,0", "--out", str(static), *rig]) == 0
+    stated = load_capture(static).meta["sensor_constants"]
+    k = W // 160                                                   # world pixels per frame pixel
+    assert stated["binning"] == k
+    assert stated["conversion_gain_dn_per_e"] == pytest.approx(GAIN / k ** 2)
+    r = calibrate_noise([load_capture(static)], Calibration())
+    d = r.details
+    assert abs(d["gain"] - stated["conversion_gain_dn_per_e"]) < 3 * d["gain_se"]
+    assert abs(d["read_noise"] - stated["read_noise_dn"]) < 3 * d["read_noise_se"]

@@ -5,8 +5,7 @@ A tap of mean ``m`` [DN] above the black level ``b`` holds ``(m - b)/g`` electro
 shot noise and the read noise ``r`` [DN] give the temporal variance
 ``v = g (m - b) + r^2 + q`` (q = 1/12 DN^2, the rounding to integer codes, when the taps are
 integers). Every pixel of every state seen two or more times (the same polarizer angle,
-modulation frequency and tap, and the ambient frames) gives one (mean, variance) pair over
-its frames; pooled and sorted into bins of equal pixel count, the bins' mean variance
+modulation frequency and tap) gives one (mean, variance) pair over its frames; pooled and sorted into bins of equal pixel count, the bins' mean variance
 against their mean level is a line (weighted least squares, each bin weighted by the
 standard error of its mean variance). Its slope is g, its intercept ``r^2 + q``.
 
@@ -44,17 +43,17 @@ MAX_GAIN_REL_SE = 0.05
 
 
 def frame_groups(caps: Sequence[Capture]) -> Dict[Tuple, List[np.ndarray]]:
-    """Raw frames (H, W) [DN] of the same state, over all captures: key (frequency [Hz],
-    angle mod 180 [deg, 0.1], tap index or 'ambient')."""
+    """Raw tap frames (H, W) [DN] of the same state, over all captures: key (frequency [Hz],
+    angle mod 180 [deg, 0.1], tap index). The ambient frames are not used: a sensor may
+    record them as the mean of several read-outs, with a fraction of the variance."""
     groups: Dict[Tuple, List[np.ndarray]] = {}
     for c in caps:
         for f in c.frequencies_hz:
             cf = c.at_frequency(float(f)) if c.multi_frequency else c
-            for a, taps, amb in zip(cf.angles_deg, cf.taps, cf.ambient):
+            for a, taps in zip(cf.angles_deg, cf.taps):
                 ang = round(float(a) % 180.0, 1)
                 for k in range(taps.shape[0]):
                     groups.setdefault((round(float(f)), ang, k), []).append(taps[k])
-                groups.setdefault((round(float(f)), ang, "ambient"), []).append(amb)
     return groups
 
 

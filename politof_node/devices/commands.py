@@ -127,6 +127,7 @@ def cmd_capture(a) -> int:
         H, W = caps[0][0].taps.shape[-2:]
         intr = load_camera_info(a.camera_info, W, H)
         gt = sensor.ground_truth_depth()
+        constants = sensor.sensor_constants()
     per_f = [to_capture_file(c, intr.K, cal.light_offset_m, intr.dist, gt) for c in caps]
     if len(per_f) == 1:
         cap = per_f[0]
@@ -138,6 +139,8 @@ def cmd_capture(a) -> int:
                       light_offset_m=c0.light_offset_m, dist=c0.dist, depth_gt=gt,
                       meta={"per_frequency": [c.meta for c in per_f]})
     cap.meta.update(stage_url=a.stage, sensor_url=a.sensor)
+    if constants is not None:
+        cap.meta["sensor_constants"] = constants
     p = save_capture(a.out, cap)
     print(f"wrote {p}: {cap.taps.shape} taps at {a.angles} deg, "
           f"{'with' if gt is not None else 'without'} depth_gt")

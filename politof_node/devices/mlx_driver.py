@@ -427,6 +427,13 @@ class MLX75027Sensor:
         fn = getattr(self.emulator, "ground_truth_depth", None)
         return None if fn is None else fn()
 
+    def sensor_constants(self) -> Optional[dict]:
+        """The sensor's constants (gain, read noise, saturation level, ADC bits, black level)
+        when the device states them: an emulated bridge's; None for real hardware, whose
+        constants come from `politof calibrate noise` and the calibration file."""
+        fn = getattr(self.emulator, "sensor_constants", None)
+        return None if fn is None else fn()
+
     @property
     def streaming(self) -> bool:
         return self._streaming

@@ -906,6 +906,29 @@ class EmulatedBackend(usb.backend.IBackend):
             return None
         return self.board._to_output(np.asarray(gt, np.float32), self.board.active)
 
+    def sensor_constants(self):
+        """The emulated sensor's constants as its frames show them, for a capture's metadata
+        ``sensor_constants`` (docs/CAPTURE_FORMAT.md): the simulator's pixel model at the
+        output's binning (k x k blocks averaged divide the gain by k^2 and the read noise by
+        k, the rounding of the averaged pixels counted in it); the raw modes' 11-bit codes cap
+        the saturation level. None in the A+B and A-B
+        modes (a tap pair, not one tap) and without a simulator world."""
+        w = getattr(self.board.world, "world", None)
+        sen = getattr(w, "sensor", None)
+        regs = self.board.active
+        if sen is None or (regs.get(mlx.REG_OUTPUT_MODE, 0) & 0x07) < mlx.OutputMode.RAW_A:
+            return None
+        b = mlx.BINNING_FACTORS[regs.get(mlx.REG_BINNING, 0) & 3]
+        k = max(1, w.shape[0] // (mlx.ARRAY_HEIGHT // b))
+        read = sen.conversion_gain_dn_per_e * sen.read_noise_e
+        if k > 1 and sen.noise:
+            read = math.sqrt(read ** 2 + 1.0 / 12.0)
+        return {"source": "emulated MLX75027 (politof_node.sim.sensor.SensorModel)",
+                "conversion_gain_dn_per_e": sen.conversion_gain_dn_per_e / k ** 2,
+                "read_noise_dn": read / k,
+                "saturation_dn": min(sen.saturation_dn, float(mlx.RAW_TAP_MAX_DN)),
+                "adc_bits": 11, "black_level_dn": 0.0, "binning": k}
+
     # -- faults ------------------------------------------------------------------------------
     def unplug(self) -> None:
         """Pull the cable: open handles go stale (ENODEV), the device leaves enumeration."""
