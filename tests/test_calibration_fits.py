@@ -88,29 +88,47 @@ def test_a_fit_worse_than_no_calibration_is_refused_and_nothing_written(tmp_path
     assert not out.exists()
 
 
+def _fog_scenes(alpha, fog, seed, size=(80, 60)):
+    return [(f"s{sc}", World.from_params(scene=sc, fog=fog, width=size[0], height=size[1],
+                                         seed=10 * seed + sc, alpha=alpha).capture(), None)
+            for sc in (0, 1, 2)]
+
+
 def test_walls_are_not_scored():
-    cap = World.from_params(scene=0, fog="thick", width=80, height=60, seed=0).capture()
-    cal, st = load_calibration(), load_settings()
-    r = calibrate_alpha_scenes([("s0", cap, None)], cal, st, walls=SIM_WALLS)
-    from politof_node.calibration.alpha_scenes import _prepare
-    (ctx, _, depth, mask), = _prepare([("s0", cap, None)], cal, st, 10.0, SIM_WALLS, 0.03)[0]
-    P = ctx.geometry.points(depth.astype(np.float32))
+    cap = _fog_scenes(0.4, "thick", 0)[0][1]
+    r = calibrate_alpha_scenes([("s0", cap, None)], load_calibration(), load_settings(),
+                               walls=SIM_WALLS)
+    mask = r.details["masks"][0]
+    from politof_node.methods import make_context
+    g = make_context(cap, load_calibration(), load_settings()).geometry
+    P = g.points(cap.depth_gt)
     on_wall = (np.abs(np.abs(P[..., 0]) - 0.35) < 0.03) | (np.abs(P[..., 2] - 1.0) < 0.03)
-    assert on_wall.any() and not np.any(mask & on_wall)
-    assert np.isfinite(r.details["alpha_se"])
+    assert on_wall.sum() > 100 and np.count_nonzero(mask) > 500
+    assert not np.any(mask & on_wall)
 
 
-def test_scene_alpha_follows_the_simulators_alpha_and_lowers_the_depth_error():
-    got = {}
-    for truth in (0.25, 0.6):
-        items = []
-        for sc in (0, 1, 2):
-            w = World.from_params(scene=sc, fog="thick", width=80, height=60, seed=sc,
-                                  alpha=truth)
-            items.append((f"s{sc}", w.capture(), None))
-        r = calibrate_alpha_scenes(items, load_calibration(), load_settings(),
-                                   walls=SIM_WALLS)
-        got[truth] = r.details
-        assert r.details["rmse_cm"] <= r.details["rmse_cm_before"]
-    # the fit moves with the simulator's alpha, each side of the calibration's 0.4
-    assert got[0.25]["alpha"] < 0.4 < got[0.6]["alpha"]
+@pytest.mark.parametrize("alpha,fog,seed", [(0.25, "thick", 0), (0.6, "thick", 1),
+                                            (0.4, "medium", 2), (0.3, "thin", 3)])
+def test_scene_alpha_recovers_the_simulators_alpha_within_its_uncertainty(alpha, fog, seed):
+    r = calibrate_alpha_scenes(_fog_scenes(alpha, fog, seed), load_calibration(),
+                               load_settings(), walls=SIM_WALLS)
+    d = r.details
+    assert 0 < d["alpha_se"] < 0.02
+    assert abs(d["alpha"] - alpha) < 3 * d["alpha_se"], (d["alpha"], d["alpha_se"])
+    assert len(d["folds"]) == 3
+
+
+def test_calibrate_alpha_scenes_cli_writes_alpha_and_refuses_too_few_pixels(tmp_path, capsys):
+    files = [str(save_capture(tmp_path / f"{n}.npz", c))
+             for n, c, _ in _fog_scenes(0.25, "thick", 4)]
+    out = tmp_path / "cal.yaml"
+    walls = ["--walls", "x=-0.35", "x=0.35", "y=0.19", "y=-0.19"]
+    assert cli.main(["calibrate", "alpha", "--scenes", *files, "--out", str(out),
+                     "--min-snr", "1e6", *walls]) == 2
+    assert "too few object pixels" in capsys.readouterr().err and not out.exists()
+    assert cli.main(["calibrate", "alpha", "--scenes", *files, "--out", str(out), *walls]) == 0
+    got = load_calibration(out).alpha
+    assert abs(got - 0.25) < 0.01
+    # without --scenes the striped-board procedure still needs its references
+    assert cli.main(["calibrate", "alpha", *files, "--out", str(tmp_path / "x.yaml")]) == 2
+    assert "--reference" in capsys.readouterr().err
