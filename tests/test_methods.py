@@ -89,8 +89,9 @@ def test_cross_frames_one_at_a_time_without_a_capture(caps):
     m = get_method("robust")
     frames = []
     for r in ref:
-        frames.append(MethodContext(capture=None, pair=r.pair, geometry=r.geometry, calib=cal,
-                                    settings=st, stamp=1.5))
+        # the sensor constants the capture states (a core has them from its calibration)
+        frames.append(MethodContext(capture=None, pair=r.pair, geometry=r.geometry,
+                                    calib=r.calib, settings=r.settings, stamp=1.5))
     s0 = m.estimate(frames[0])
     assert s0.stamp == 1.5 and s0.robust is not None
     first = m.descatter(frames[0], s0)

@@ -35,7 +35,8 @@ def own_and_thresholded(name, cap, thr):
     ctx = make_context(cap, cal, st)
     state = m.estimate(ctx)
     own = m._descatter(ctx, state, True)
-    ctx_t = dataclasses.replace(ctx, settings=dataclasses.replace(st, min_confidence=thr))
+    ctx_t = dataclasses.replace(ctx, settings=dataclasses.replace(ctx.settings,
+                                                                  min_confidence=thr))
     return own, get_method(name).descatter(ctx_t, state)
 
 

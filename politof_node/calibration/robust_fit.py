@@ -31,7 +31,7 @@ import dataclasses
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, List, Sequence, Tuple
+from typing import List, Optional, Sequence, Tuple
 
 import numpy as np
 import yaml
@@ -41,6 +41,11 @@ from ..estimator import (ForwardDelayTable, RobustDescatterer, apply_wiggle,
                          estimate_state_robust)
 from ..methods import make_context
 from .scoring import fold_units, jackknife_se, minimize_1d
+
+
+def _opt(v) -> Optional[float]:
+    """A float, or None for a figure not computed."""
+    return None if v is None else float(v)
 
 
 @dataclass
@@ -58,11 +63,11 @@ class RobustCalibration:
     rmse_cm_before_delay: float = float("nan")
     rmse_cm: float = float("nan")
     captures: List[str] = field(default_factory=list)
-    alpha_se: float = float("nan")
-    k0_in_fog_se: float = float("nan")
+    alpha_se: Optional[float] = None
+    k0_in_fog_se: Optional[float] = None
     delay_se_m: List[float] = field(default_factory=list)
-    heldout_cm: float = float("nan")
-    heldout_none_cm: float = float("nan")
+    heldout_cm: Optional[float] = None
+    heldout_none_cm: Optional[float] = None
     folds: int = 0
 
     def apply(self, calib: Calibration, rs, delay: bool = True):
@@ -78,10 +83,10 @@ class RobustCalibration:
                 "delay_tau_max": float(self.delay.tau_max),
                 "rmse_cm_before_delay": float(self.rmse_cm_before_delay),
                 "rmse_cm": float(self.rmse_cm), "captures": list(self.captures),
-                "alpha_se": float(self.alpha_se), "k0_in_fog_se": float(self.k0_in_fog_se),
+                "alpha_se": _opt(self.alpha_se), "k0_in_fog_se": _opt(self.k0_in_fog_se),
                 "delay_se_m": [float(c) for c in self.delay_se_m],
-                "heldout_cm": float(self.heldout_cm),
-                "heldout_none_cm": float(self.heldout_none_cm), "folds": int(self.folds)}
+                "heldout_cm": _opt(self.heldout_cm),
+                "heldout_none_cm": _opt(self.heldout_none_cm), "folds": int(self.folds)}
 
     @classmethod
     def from_dict(cls, d: dict) -> "RobustCalibration":
@@ -91,11 +96,11 @@ class RobustCalibration:
                    rmse_cm_before_delay=float(d.get("rmse_cm_before_delay", float("nan"))),
                    rmse_cm=float(d.get("rmse_cm", float("nan"))),
                    captures=list(d.get("captures", [])),
-                   alpha_se=float(d.get("alpha_se", float("nan"))),
-                   k0_in_fog_se=float(d.get("k0_in_fog_se", float("nan"))),
+                   alpha_se=_opt(d.get("alpha_se")),
+                   k0_in_fog_se=_opt(d.get("k0_in_fog_se")),
                    delay_se_m=[float(c) for c in d.get("delay_se_m", [])],
-                   heldout_cm=float(d.get("heldout_cm", float("nan"))),
-                   heldout_none_cm=float(d.get("heldout_none_cm", float("nan"))),
+                   heldout_cm=_opt(d.get("heldout_cm")),
+                   heldout_none_cm=_opt(d.get("heldout_none_cm")),
                    folds=int(d.get("folds", 0)))
 
     def save(self, path) -> Path:
