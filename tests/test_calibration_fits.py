@@ -132,3 +132,25 @@ def test_calibrate_alpha_scenes_cli_writes_alpha_and_refuses_too_few_pixels(tmp_
     # without --scenes the striped-board procedure still needs its references
     assert cli.main(["calibrate", "alpha", *files, "--out", str(tmp_path / "x.yaml")]) == 2
     assert "--reference" in capsys.readouterr().err
+
+
+def test_robust_alpha_driven_to_its_limit_is_refused_on_the_simulators_chamber(tmp_path, capsys):
+    # the robust estimator's depth error on the object pixels keeps falling as alpha -> 1
+    # (it compensates what the model misses): no value to write
+    files = []
+    for sc in (0, 1, 2):
+        cap = World.from_params(scene=sc, fog="thick", width=80, height=60, seed=sc).capture()
+        files.append(str(save_capture(tmp_path / f"s{sc}.npz", cap)))
+        np.save(tmp_path / f"s{sc}_ref.npy", cap.depth_gt)
+    refs = [str(tmp_path / f"s{sc}_ref.npy") for sc in (0, 1, 2)]
+    out = tmp_path / "cal.yaml"
+    walls = ["--walls", "x=-0.35", "x=0.35", "y=0.19", "y=-0.19"]
+    assert cli.main(["calibrate", "robust", *files, "--reference", *refs, "--out", str(out),
+                     "--region", "full", *walls]) == 2
+    err = capsys.readouterr().err
+    assert "alpha is at the bound 0.98" in err and "--no-alpha" in err and not out.exists()
+    # with alpha kept, k0_in_fog and the table are fitted and beat no calibration held out
+    assert cli.main(["calibrate", "robust", *files, "--reference", *refs, "--out", str(out),
+                     "--region", "full", "--no-alpha", *walls]) == 0
+    text = capsys.readouterr().out
+    assert "held-out RMSE" in text and 0.3 < load_calibration(out).k0_in_fog < 1.0

@@ -192,7 +192,9 @@ def _fit(prepared, sel, calib, rs, alphas, k0_range, k0_tol, fit_alpha, fit_k0, 
     if fit_alpha:
         alpha, best, rng = minimize_1d(lambda a: score(a, k0f), min(alphas), max(alphas),
                                        ALPHA_LIMITS, 0.005, "alpha", "robust",
-                                       n_grid=max(len(alphas), 5))
+                                       n_grid=max(len(alphas), 5),
+                                       hint="--no-alpha keeps the value of `politof calibrate "
+                                            "alpha`, which measures it")
         if log:
             log(f"alpha {alpha:.3f} (searched {rng[0]:.2f}-{rng[1]:.2f}): {100 * best:.2f} cm")
         if fit_k0:

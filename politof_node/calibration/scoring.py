@@ -115,10 +115,11 @@ def _golden(f: Callable[[float], float], a: float, b: float, tol: float):
 
 
 def minimize_1d(f: Callable[[float], float], lo: float, hi: float, limits: Tuple[float, float],
-                tol: float, name: str, procedure: str, n_grid: int = 7):
+                tol: float, name: str, procedure: str, n_grid: int = 7, hint: str = ""):
     """``(x, f(x), (lo, hi) searched)``: the minimum of ``f`` over ``[lo, hi]``, the interval
     widened (doubled, within ``limits``) while the minimum lies at one of its ends. A minimum
-    at an end of ``limits`` raises :class:`AtBoundError` naming ``name``."""
+    at an end of ``limits`` raises :class:`AtBoundError` naming ``name`` (and ``hint``, what
+    to do instead)."""
     lo, hi = max(lo, limits[0]), min(hi, limits[1])
     while True:
         xs = np.linspace(lo, hi, n_grid)
@@ -132,7 +133,8 @@ def minimize_1d(f: Callable[[float], float], lo: float, hi: float, limits: Tuple
         if (at_lo and lo <= limits[0]) or (at_hi and hi >= limits[1]):
             raise AtBoundError(procedure, f"{name} is at the bound {xs[i]:.4g} of what it may "
                                           f"be ({limits[0]:g}-{limits[1]:g}): the captures do "
-                                          "not determine it; nothing written")
+                                          "not determine it; nothing written"
+                                          + (f" ({hint})" if hint else ""))
         if at_lo or at_hi:
             w = hi - lo
             lo, hi = (max(lo - w, limits[0]), lo + 0.5 * w) if at_lo \
