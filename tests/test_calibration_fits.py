@@ -11,7 +11,8 @@ from politof_node import cli
 from politof_node.calibration.alpha_scenes import calibrate_alpha_scenes
 from politof_node.calibration.common import CalibrationError
 from politof_node.calibration.robust import calibrate_robust
-from politof_node.calibration.scoring import AtBoundError, WallPlane, minimize_1d
+from politof_node.calibration.scoring import (AtBoundError, WallPlane, minimize_1d,
+                                              refuse_at_limit)
 from politof_node.capture import save_capture
 from politof_node.config import Calibration, load_calibration, load_settings, model_settings, to_dict
 from politof_node.estimator import RobustSettings
@@ -45,11 +46,14 @@ def test_k0_in_fog_is_recovered_within_its_jackknife_uncertainty():
 
 
 def test_a_value_at_the_limit_of_the_search_is_refused():
-    with pytest.raises(AtBoundError, match="at the bound"):
-        minimize_1d(lambda x: x, 0.4, 0.6, (0.3, 1.0), 1e-3, "k0_in_fog", "robust")
+    x, _, rng, at_limit = minimize_1d(lambda x: x, 0.4, 0.6, (0.3, 1.0), 1e-3, "k", "robust")
+    assert at_limit and x == 0.3 and rng[0] == 0.3
+    with pytest.raises(AtBoundError, match="at the bound 0.3"):
+        refuse_at_limit("robust", "k0_in_fog", x, (0.3, 1.0))
     # a minimum past the starting interval is found by widening, not returned at its end
-    x, _, rng = minimize_1d(lambda x: (x - 0.8) ** 2, 0.4, 0.6, (0.3, 1.0), 1e-4, "k", "robust")
-    assert x == pytest.approx(0.8, abs=1e-3) and rng[1] > 0.8
+    x, _, rng, at_limit = minimize_1d(lambda x: (x - 0.8) ** 2, 0.4, 0.6, (0.3, 1.0), 1e-4, "k",
+                                      "robust")
+    assert x == pytest.approx(0.8, abs=1e-3) and rng[1] > 0.8 and not at_limit
 
 
 def _cli_setup(tmp_path, items):

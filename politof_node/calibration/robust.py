@@ -118,8 +118,8 @@ def calibrate_robust(items: Sequence[Tuple[str, Capture, object]], calib: Calibr
     """
     from ..methods import make_context
     from ..estimator import robust_settings_for
-    from .robust_fit import calibrate
-    from .scoring import check_pixels
+    from .robust_fit import ALPHA_LIMITS, K0_LIMITS, calibrate
+    from .scoring import check_pixels, refuse_at_limit
     if region not in ("paper", "full"):
         raise CalibrationError(PROCEDURE, f"region: 'paper' or 'full', got {region!r}")
     rs = robust_settings_for(calib) if rs is None else rs
@@ -147,7 +147,13 @@ def calibrate_robust(items: Sequence[Tuple[str, Capture, object]], calib: Calibr
     rc = calibrate([u[:3] for u in use], calib, settings,
                    rs.with_(k0_in_fog=None, forward_delay=None), masks=masks, alphas=alphas,
                    k0_range=k0_range, fit_alpha=fit_alpha, fit_k0=fit_k0,
-                   fit_delay=fit_delay, degree=degree, log=log)
+                   fit_delay=fit_delay, degree=degree, log=log, folds=True)
+    for name in rc.at_limit:
+        limits = ALPHA_LIMITS if name == "alpha" else K0_LIMITS
+        value = rc.alpha if name == "alpha" else rc.k0_in_fog
+        refuse_at_limit(PROCEDURE, name, value, limits,
+                        "--no-alpha keeps the value of `politof calibrate alpha`, which "
+                        "measures it" if name == "alpha" else "")
     if not np.isfinite(rc.rmse_cm):
         raise CalibrationError(PROCEDURE, "the estimator gave no depth on the scored pixels "
                                           "of any capture")

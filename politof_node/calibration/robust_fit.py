@@ -55,7 +55,8 @@ class RobustCalibration:
     ``captures`` used; the jackknife standard errors ``alpha_se``, ``k0_in_fog_se``,
     ``delay_se_m`` (per coefficient); the held-out depth RMSE [cm] with the calibration
     (``heldout_cm``) and without it (``heldout_none_cm``: the calibration's alpha, k0, no
-    table) over ``folds`` folds."""
+    table) over ``folds`` folds; ``at_limit`` the constants whose search ended at a limit
+    (:data:`ALPHA_LIMITS`, :data:`K0_LIMITS`), in the full fit or a fold."""
 
     alpha: float
     k0_in_fog: float
@@ -69,6 +70,8 @@ class RobustCalibration:
     heldout_cm: Optional[float] = None
     heldout_none_cm: Optional[float] = None
     folds: int = 0
+    #: the constants whose search ended at a limit of what they may be (value undetermined)
+    at_limit: List[str] = field(default_factory=list)
 
     def apply(self, calib: Calibration, rs, delay: bool = True):
         """(Calibration with alpha, RobustSettings with k0_in_fog and, if ``delay``, the
@@ -86,7 +89,8 @@ class RobustCalibration:
                 "alpha_se": _opt(self.alpha_se), "k0_in_fog_se": _opt(self.k0_in_fog_se),
                 "delay_se_m": [float(c) for c in self.delay_se_m],
                 "heldout_cm": _opt(self.heldout_cm),
-                "heldout_none_cm": _opt(self.heldout_none_cm), "folds": int(self.folds)}
+                "heldout_none_cm": _opt(self.heldout_none_cm), "folds": int(self.folds),
+                "at_limit": list(self.at_limit)}
 
     @classmethod
     def from_dict(cls, d: dict) -> "RobustCalibration":
@@ -101,7 +105,7 @@ class RobustCalibration:
                    delay_se_m=[float(c) for c in d.get("delay_se_m", [])],
                    heldout_cm=_opt(d.get("heldout_cm")),
                    heldout_none_cm=_opt(d.get("heldout_none_cm")),
-                   folds=int(d.get("folds", 0)))
+                   folds=int(d.get("folds", 0)), at_limit=list(d.get("at_limit", [])))
 
     def save(self, path) -> Path:
         """Write as YAML (atomically, the previous file kept: config.replace_file)."""
@@ -176,30 +180,33 @@ def _delay_samples(prepared, sel, rs, alpha, k0f):
 
 def _fit(prepared, sel, calib, rs, alphas, k0_range, k0_tol, fit_alpha, fit_k0, fit_delay,
          degree, log):
-    """(alpha, k0_in_fog, delay table, RMSE before the table, after) on ``sel``."""
+    """(alpha, k0_in_fog, delay table, RMSE before the table, after, the names of the
+    constants at a limit) on ``sel``."""
     def score(a, k, delay=None):
         return _score(prepared, sel, rs, a, k, delay)
 
+    limited, k0_lim = [], False
     alpha, k0f = float(calib.alpha), float(calib.k0)
     if fit_k0:
-        k0f, best, rng = minimize_1d(lambda k: score(alpha, k), *k0_range, K0_LIMITS, k0_tol,
-                                     "k0_in_fog", "robust")
+        k0f, best, rng, k0_lim = minimize_1d(lambda k: score(alpha, k), *k0_range, K0_LIMITS,
+                                             k0_tol, "k0_in_fog", "robust")
         if log:
             log(f"k0_in_fog {k0f:.4f} at alpha {alpha:.2f} (searched {rng[0]:.3f}-"
                 f"{rng[1]:.3f}): {100 * best:.2f} cm")
     else:
         best = score(alpha, k0f)
     if fit_alpha:
-        alpha, best, rng = minimize_1d(lambda a: score(a, k0f), min(alphas), max(alphas),
-                                       ALPHA_LIMITS, 0.005, "alpha", "robust",
-                                       n_grid=max(len(alphas), 5),
-                                       hint="--no-alpha keeps the value of `politof calibrate "
-                                            "alpha`, which measures it")
+        alpha, best, rng, a_lim = minimize_1d(lambda a: score(a, k0f), min(alphas),
+                                              max(alphas), ALPHA_LIMITS, 0.005, "alpha",
+                                              "robust", n_grid=max(len(alphas), 5))
+        if a_lim:
+            limited.append("alpha")
         if log:
             log(f"alpha {alpha:.3f} (searched {rng[0]:.2f}-{rng[1]:.2f}): {100 * best:.2f} cm")
         if fit_k0:
-            k0f, best, _ = minimize_1d(lambda k: score(alpha, k), k0f - 0.02, k0f + 0.02,
-                                       K0_LIMITS, k0_tol / 2, "k0_in_fog", "robust", n_grid=5)
+            k0f, best, _, k0_lim = minimize_1d(lambda k: score(alpha, k), k0f - 0.02,
+                                               k0f + 0.02, K0_LIMITS, k0_tol / 2, "k0_in_fog",
+                                               "robust", n_grid=5)
             if log:
                 log(f"k0_in_fog {k0f:.4f} at alpha {alpha:.3f}: {100 * best:.2f} cm")
     table, after = ForwardDelayTable([], 0.0), best
@@ -211,7 +218,9 @@ def _fit(prepared, sel, calib, rs, alphas, k0_range, k0_tol, fit_alpha, fit_k0, 
             log(f"delay {cand.coeffs_m} m (tau <= {cand.tau_max:.2f}): {100 * v:.2f} cm")
         if v < best:
             table, after = cand, v
-    return alpha, float(k0f), table, best, after
+    if k0_lim:
+        limited.append("k0_in_fog")
+    return alpha, float(k0f), table, best, after, limited
 
 
 def _left_out(units, k, n):
@@ -228,7 +237,7 @@ def calibrate(items: Sequence[Tuple[str, object, np.ndarray]], calib: Calibratio
               settings: Settings, rs, mask_fn=None, alphas=(0.2, 0.4, 0.6, 0.8),
               k0_range=(0.60, 0.72), k0_tol: float = 0.002, fit_alpha: bool = True,
               fit_k0: bool = True, fit_delay: bool = True, degree: int = 2,
-              log=None, masks=None, folds: bool = True) -> RobustCalibration:
+              log=None, masks=None, folds: bool = False) -> RobustCalibration:
     """Calibrate ``k0_in_fog``, alpha and the delay table for estimator options ``rs``.
 
     ``items``: (name, Capture, reference depth (H, W) [m]) of foggy captures of calibration
@@ -237,9 +246,9 @@ def calibrate(items: Sequence[Tuple[str, object, np.ndarray]], calib: Calibratio
     Objective: mean RMSE of depth over the captures. ``fit_k0=False`` keeps ``calib.k0``
     (the dark-room value), ``fit_delay=False`` fits no table. ``alphas`` and ``k0_range``
     are where the searches start; they widen past them (to :data:`ALPHA_LIMITS`,
-    :data:`K0_LIMITS`) rather than return a value at their ends, and a value at a limit
-    raises :class:`.scoring.AtBoundError`. ``folds``: also fit leaving out each capture (three
-    or more) or image quadrant, for the jackknife uncertainties and the held-out RMSE. The
+    :data:`K0_LIMITS`) rather than return a value at their ends; a value at a limit is listed
+    in ``at_limit``. ``folds``: also fit leaving out each capture (three or more) or image
+    quadrant, for the jackknife uncertainties and the held-out RMSE. The
     fog test is off while calibrating (the captures are foggy by construction).
     """
     rs = rs.with_(forward_delay=None, fog_test=False)
@@ -256,17 +265,18 @@ def calibrate(items: Sequence[Tuple[str, object, np.ndarray]], calib: Calibratio
         prepared.append(_Prepared(name, ctx, st, ref, m))
     n = len(prepared)
     args = (calib, rs, alphas, k0_range, k0_tol, fit_alpha, fit_k0, fit_delay, degree)
-    alpha, k0f, table, best, after = _fit(prepared, [None] * n, *args, log)
+    alpha, k0f, table, best, after, limited = _fit(prepared, [None] * n, *args, log)
     rc = RobustCalibration(alpha=alpha, k0_in_fog=float(k0f), delay=table,
                            rmse_cm_before_delay=100 * best, rmse_cm=100 * after,
-                           captures=[p.name for p in prepared])
+                           captures=[p.name for p in prepared], at_limit=limited)
     if not folds:
         return rc
     units = fold_units(n, prepared[0].ref.shape)
     fa, fk, fd, held, none = [], [], [], [], []
     for k in range(len(units)):
         train, test = _left_out(units, k, n)
-        a, kf, tb, _, _ = _fit(prepared, train, *args, None)
+        a, kf, tb, _, _, lim = _fit(prepared, train, *args, None)
+        rc.at_limit += [x for x in lim if x not in rc.at_limit]
         fa.append(a)
         fk.append(kf)
         c = list(tb.coeffs_m) + [0.0] * (degree - len(tb.coeffs_m))

@@ -10,8 +10,8 @@ uncertainty and the held-out score.
   the estimator is for.
 - **Searches**: :func:`minimize_1d` scans a grid, refines by golden section between the best
   point's neighbours, and when the minimum lies at an end of the interval widens it towards
-  the physical limits; a minimum still at an end is refused (:class:`AtBoundError`), so no
-  search bound decides a value.
+  the physical limits; a minimum still at an end is reported, and the procedures refuse it
+  (:func:`refuse_at_limit`), so no search bound decides a value.
 - **Folds**: a leave-one-out jackknife over captures (three or more), else over the four
   image quadrants of every capture. Each fold's fit is scored on what it left out, with
   and without the calibration: the held-out score.
@@ -115,11 +115,11 @@ def _golden(f: Callable[[float], float], a: float, b: float, tol: float):
 
 
 def minimize_1d(f: Callable[[float], float], lo: float, hi: float, limits: Tuple[float, float],
-                tol: float, name: str, procedure: str, n_grid: int = 7, hint: str = ""):
-    """``(x, f(x), (lo, hi) searched)``: the minimum of ``f`` over ``[lo, hi]``, the interval
-    widened (doubled, within ``limits``) while the minimum lies at one of its ends. A minimum
-    at an end of ``limits`` raises :class:`AtBoundError` naming ``name`` (and ``hint``, what
-    to do instead)."""
+                tol: float, name: str, procedure: str, n_grid: int = 7):
+    """``(x, f(x), (lo, hi) searched, at_limit)``: the minimum of ``f`` over ``[lo, hi]``, the
+    interval widened (doubled, within ``limits``) while the minimum lies at one of its ends.
+    ``at_limit``: the minimum is at an end of ``limits`` (x is that end): the function does
+    not determine the value (:func:`refuse_at_limit`)."""
     lo, hi = max(lo, limits[0]), min(hi, limits[1])
     while True:
         xs = np.linspace(lo, hi, n_grid)
@@ -131,17 +131,22 @@ def minimize_1d(f: Callable[[float], float], lo: float, hi: float, limits: Tuple
         i = min(finite, key=lambda k: fs[k])
         at_lo, at_hi = i == 0, i == n_grid - 1
         if (at_lo and lo <= limits[0]) or (at_hi and hi >= limits[1]):
-            raise AtBoundError(procedure, f"{name} is at the bound {xs[i]:.4g} of what it may "
-                                          f"be ({limits[0]:g}-{limits[1]:g}): the captures do "
-                                          "not determine it; nothing written"
-                                          + (f" ({hint})" if hint else ""))
+            return float(xs[i]), float(fs[i]), (float(lo), float(hi)), True
         if at_lo or at_hi:
             w = hi - lo
             lo, hi = (max(lo - w, limits[0]), lo + 0.5 * w) if at_lo \
                 else (hi - 0.5 * w, min(hi + w, limits[1]))
             continue
         x, fx = _golden(f, float(xs[i - 1]), float(xs[i + 1]), tol)
-        return float(x), float(fx), (float(lo), float(hi))
+        return float(x), float(fx), (float(lo), float(hi)), False
+
+
+def refuse_at_limit(procedure: str, name: str, value: float, limits, hint: str = ""):
+    """The :class:`AtBoundError` for ``name`` ending at ``value``, a limit of ``limits``."""
+    raise AtBoundError(procedure, f"{name} is at the bound {value:.4g} of what it may be "
+                                  f"({limits[0]:g}-{limits[1]:g}): the captures do not "
+                                  "determine it; nothing written"
+                       + (f" ({hint})" if hint else ""))
 
 
 def jackknife_se(values: Sequence[float]) -> float:
