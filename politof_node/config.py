@@ -114,10 +114,10 @@ class Calibration:
                               "may be null)")
         for name in ("k0", "alpha", "phase_offset_rad", "polarizer_zero_deg"):
             setattr(self, name, _number(name, getattr(self, name)))
-        for name, low in (("saturation_dn", 0.0), ("gain_dn_per_e", 0.0)):
+        for name in ("saturation_dn", "gain_dn_per_e"):
             if getattr(self, name) is not None:
                 setattr(self, name, _number(name, getattr(self, name)))
-                if not getattr(self, name) > low:
+                if not getattr(self, name) > 0:
                     raise ConfigError(f"{name}: must be > 0 or null, got {getattr(self, name)}")
         if self.read_noise_dn is not None:
             self.read_noise_dn = _number("read_noise_dn", self.read_noise_dn)

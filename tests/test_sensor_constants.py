@@ -163,3 +163,11 @@ def test_frames_of_the_emulated_sensor_give_back_the_constants_it_states(tmp_pat
     d = r.details
     assert abs(d["gain"] - stated["conversion_gain_dn_per_e"]) < 3 * d["gain_se"]
     assert abs(d["read_noise"] - stated["read_noise_dn"]) < 3 * d["read_noise_se"]
+
+
+@pytest.mark.parametrize("key,bad", [("saturation_dn", 0), ("gain_dn_per_e", -0.01),
+                                     ("read_noise_dn", -1.0), ("saturation_dn", "high")])
+def test_bad_sensor_constants_in_a_calibration_are_refused_by_name(key, bad):
+    from politof_node.config import ConfigError
+    with pytest.raises(ConfigError, match=key):
+        Calibration(**{key: bad})
