@@ -47,7 +47,7 @@ from ..capture import Capture
 from ..config import Calibration, Settings
 from .alpha import fog_length_m
 from .common import CalibrationError, Measured, Result
-from .scoring import check_pixels, jackknife_se
+from .scoring import check_pixels, jackknife_se, refuse_at_limit
 
 PROCEDURE = "alpha"
 
@@ -60,6 +60,9 @@ LEAK = 1e-3
 NODES = 24
 #: at most this many object pixels per capture enter the fit (an even subsample)
 MAX_PIXELS = 3000
+#: the largest decay rates [1/m of path] searched (a fit on them is refused)
+SIGMA_T_MAX = 50.0
+KAPPA_MAX = 200.0
 
 
 def phase_function(cos_theta, params=WATER_FOG_PHASE):
@@ -138,7 +141,8 @@ def _residuals(prm, data):
 def _fit(data):
     """(sigma_t, kappa [1/m of path], their covariance, reduced chi-square)."""
     from scipy.optimize import least_squares
-    sol = least_squares(_residuals, [1.0, 1.5], args=(data,), bounds=([0.0, 0.0], [50.0, 200.0]))
+    sol = least_squares(_residuals, [1.0, 1.5], args=(data,),
+                        bounds=([0.0, 0.0], [SIGMA_T_MAX, KAPPA_MAX]))
     n = sol.fun.size
     s2 = float(np.sum(sol.fun ** 2) / max(n - 2, 1))
     try:
@@ -205,6 +209,9 @@ def calibrate_alpha_scenes(items: Sequence[Tuple[str, Capture, object]], calib: 
                                           "are left out)")
     check_pixels(PROCEDURE, names, masks)
     sig_t, kap, cov, chi2 = _fit(data)
+    for name, v, top in (("sigma_t", sig_t, SIGMA_T_MAX), ("kappa", kap, KAPPA_MAX)):
+        if v >= 0.999 * top:
+            refuse_at_limit(PROCEDURE, name, v, (0.0, top))
     if not (sig_t > 0 and kap > 0):
         raise CalibrationError(PROCEDURE, f"sigma_t {sig_t:.3g} /m, kappa {kap:.3g} /m: the "
                                           "backscatter does not show the fog's decay (is there "
