@@ -159,6 +159,7 @@ def cmd_process(a) -> int:
     from ..dehaze import dehaze
     from ..evaluate import depth_metrics
     from ..methods import get_method, make_context
+    from ..sensor_constants import resolve as resolve_sensor_constants
     cal = load_calibration(a.config)
     st = load_settings(a.settings)
     cap = load_capture(a.capture)
@@ -169,6 +170,7 @@ def cmd_process(a) -> int:
         dh = dehaze(ctx.pair.parallel.s, ctx.pair.cross.s, st.dehaze_P, st.dehaze_A_inf)
     files = write_outputs(a.out, cap, out, ctx.geometry, dh)
     print(f"{a.method}: wrote {len(files)} files to {a.out}")
+    print(f"  {resolve_sensor_constants(cap.meta, cal, st).line()}")
     if "ambiguous" in out.images:
         freqs = ", ".join(f"{f / 1e6:g}" for f in sorted(cap.frequencies_hz, reverse=True))
         print(f"  unwrapped over {freqs} MHz: ambiguous "
