@@ -165,6 +165,13 @@ class Calibration:
         self.phase_by_fmod = _phase_by_fmod(self.phase_by_fmod)
         self.k0_by_fmod = _k0_by_fmod(self.k0_by_fmod)
 
+    @property
+    def saturation_level_dn(self) -> float:
+        """The saturation level [DN] taps are tested against: ``saturation_dn``, or
+        DEFAULT_SATURATION_DN when it is not stated (a capture's metadata sets it through
+        :func:`politof_node.sensor_constants.bind`)."""
+        return DEFAULT_SATURATION_DN if self.saturation_dn is None else float(self.saturation_dn)
+
     def at_frequency(self, fmod_hz: float) -> "Calibration":
         """This calibration at modulation frequency ``fmod_hz`` [Hz]: its
         :attr:`phase_by_fmod` entry's phase offset and wiggling table in place of the
@@ -228,13 +235,6 @@ def _phase_by_fmod(data) -> dict:
                                                 entry["phase_offset_rad"]),
                     "wiggle_path_m": path, "wiggle_error_m": err}
     return out
-
-    @property
-    def saturation_level_dn(self) -> float:
-        """The saturation level [DN] taps are tested against: ``saturation_dn``, or
-        DEFAULT_SATURATION_DN when it is not stated (a capture's metadata sets it through
-        :func:`politof_node.sensor_constants.bind`)."""
-        return DEFAULT_SATURATION_DN if self.saturation_dn is None else float(self.saturation_dn)
 
 
 def _number(name: str, v) -> float:
