@@ -236,3 +236,23 @@ def test_multi_frequency_capture_and_truth_files(tmp_path):
     # a frequency set the sensor cannot take is refused by name
     assert cli_main(["simulate-range", "--out", str(tmp_path / "x"), "--fmod", "80e6,80.5e6"]) == 2
     assert cli_main(["simulate-range", "--out", str(tmp_path / "x"), "--scenes", "3"]) == 2
+
+
+# -- the main job's range summary -------------------------------------------------------------
+
+def test_main_job_range_figures_and_open_calibration(tmp_path):
+    from politof_node.config import load_calibration
+    from politof_node.ros.main_job import _open_calibration, range_figures
+    cal = load_calibration(str(_open_calibration(tmp_path)))
+    assert cal.fog_end is None and cal.fog_start.value_m == WINDOW_Z_M
+    wd = world("corridor", "clear")
+    gt = wd.depth_gt
+    exact = range_figures(wd, [gt])
+    assert exact["beyond_1_87_m"] > 0.8
+    for b in exact["bins"].values():
+        assert b["coverage"] == 1.0 and b["gross_share"] == 0.0 and b["rmse_cm"] == 0.0
+    # a depth wrapped at one 80 MHz cycle: every pixel beyond it is a gross error
+    wrapped = range_figures(wd, [np.where(np.isfinite(gt), gt % 1.87, np.nan)])
+    assert wrapped["bins"]["0-1.87 m"]["gross_share"] == 0.0
+    assert wrapped["bins"]["1.87-4 m"]["gross_share"] > 0.9
+    assert wrapped["bins"]["4-8 m"]["gross_share"] == 1.0
