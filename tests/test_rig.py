@@ -209,3 +209,20 @@ def test_a_frequency_set_is_checked():
         RigConfig(frequencies_hz=[80e6, 60.5e6])
     assert RigConfig().frequency_set == [80e6, 60e6, 50e6]
     assert RigConfig(fmod_hz=40e6).frequency_set == [40e6]
+
+
+def test_a_frequency_change_while_streaming_warms_the_emulated_world_first():
+    # the driver retunes between the captures of a set under PARAM_HOLD; the emulator builds
+    # the world's light at the new frequency on the hold's release, not in the first frame
+    # set at it (which would then time out on a loaded machine)
+    from politof_node.devices.emulators.simworld import get_world
+    reset_worlds()
+    url = "sim://sensor?world=rig-warm&scene=corridor&fog=clear&width=80&height=60&noise=0"
+    with open_sensor(url, SensorConfig(binning=8), auto_reconnect=False) as cam:
+        cam.capture()
+        assert cam.streaming
+        w = get_world("rig-warm").world
+        assert 60e6 not in w._phasors
+        cam.configure(SensorConfig(binning=8, fmod_hz=60e6))
+        assert 60e6 in w._phasors
+        assert cam.capture().fmod_hz == 60e6

@@ -304,6 +304,8 @@ class BridgeModel:
                 self._refuse(BridgeError.STREAMING, addr, mlx.STANDBY_ONLY[addr])
             self.regs[addr] = value
             self._events.append((t, addr, value))
+            if addr == mlx.REG_PARAM_HOLD and not value & 1:
+                self._warm_written()
         else:
             if addr == mlx.REG_TRIGGER:
                 value &= ~0x01      # bit 0 clears itself [DS p.31]
@@ -384,6 +386,17 @@ class BridgeModel:
             self.active = dict(self.regs)      # standby: writes apply directly
             self._events, self._pending, self._shadow = [], {}, {}
             self._frame = None                 # a frame in progress is lost
+
+    def _warm_written(self) -> None:
+        """A change of frequency while streaming (released from PARAM_HOLD, as the driver
+        writes it): warm the world at the written frequency now, so that the first frames
+        at it are not held up by its one-off cost (a frame set of a frequency set would
+        time out). Registers that are not yet a consistent setting warm nothing."""
+        try:
+            f = mlx.decode_fmod_hz(self.regs)
+        except LimitError:
+            return
+        self._warm(f)
 
     def _warm(self, fmod_hz: float) -> None:
         """Build the simulated world (and its backscatter at ``fmod_hz``) before frames are
