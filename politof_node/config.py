@@ -185,13 +185,6 @@ class Calibration:
             changes["k0"] = self.k0_by_fmod[mhz]
         return dataclasses.replace(self, **changes) if changes else self
 
-    @property
-    def saturation_level_dn(self) -> float:
-        """The saturation level [DN] taps are tested against: ``saturation_dn``, or
-        DEFAULT_SATURATION_DN when it is not stated (a capture's metadata sets it through
-        :func:`politof_node.sensor_constants.bind`)."""
-        return DEFAULT_SATURATION_DN if self.saturation_dn is None else float(self.saturation_dn)
-
 
 #: what a phase_by_fmod entry may hold
 PHASE_BY_FMOD_KEYS = ("phase_offset_rad", "wiggle_path_m", "wiggle_error_m")
