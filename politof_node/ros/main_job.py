@@ -349,6 +349,12 @@ def _open_calibration(out: Path) -> Path:
 RANGE_BINS_M = (0.0, 1.87, 4.0, 8.0, np.inf)
 
 
+def _median_of_finite(values) -> float:
+    """Median of the finite ``values``; NaN when there are none."""
+    v = [x for x in values if np.isfinite(x)]
+    return float(np.median(v)) if v else float("nan")
+
+
 def range_figures(world, depths) -> dict:
     """What an open scene's summary adds: the share of object pixels beyond 1.87 m, the
     share whose 80 MHz direct return is above 3 sigma of the tap noise (by range bin), and
@@ -379,7 +385,7 @@ def range_figures(world, depths) -> dict:
         out["bins"][name] = dict(pixels=int(m.sum()), direct_above_3_sigma=float(vis[m].mean()),
                                  coverage=float(np.median(cov)) if cov else float("nan"),
                                  gross_share=float(np.median(gross)) if gross else float("nan"),
-                                 rmse_cm=float(np.nanmedian(errs)) if errs else float("nan"))
+                                 rmse_cm=_median_of_finite(errs))
     return out
 
 
