@@ -107,6 +107,10 @@ class Calibration:
     #: replace the fields above at that frequency (:meth:`at_frequency`); a frequency not
     #: listed uses the fields above
     phase_by_fmod: dict = field(default_factory=dict)
+    #: per modulation frequency [whole MHz]: k0 where it differs from ``k0`` (the
+    #: demodulation contrast falls with frequency; a frequency not listed uses ``k0``),
+    #: applied by :meth:`at_frequency` (docs/RANGE.md)
+    k0_by_fmod: dict = field(default_factory=dict)
 
     def __post_init__(self):
         if isinstance(self.fog_start, dict):
@@ -159,15 +163,7 @@ class Calibration:
             raise ConfigError(f"forward_delay_tau_max: must be >= 0, got "
                               f"{self.forward_delay_tau_max}")
         self.phase_by_fmod = _phase_by_fmod(self.phase_by_fmod)
-
-    def at_frequency(self, fmod_hz: float) -> "Calibration":
-        """This calibration at modulation frequency ``fmod_hz`` [Hz]: its
-        :attr:`phase_by_fmod` entry's phase offset and wiggling table in place of the
-        top-level ones (itself when the frequency has no entry)."""
-        entry = self.phase_by_fmod.get(int(round(float(fmod_hz) / 1e6)))
-        if not entry or abs(float(fmod_hz) / 1e6 - round(float(fmod_hz) / 1e6)) > 1e-6:
-            return self
-        return dataclasses.replace(self, **entry)
+        self.k0_by_fmod = _k0_by_fmod(self.k0_by_fmod)
 
     @property
     def saturation_level_dn(self) -> float:
@@ -176,9 +172,47 @@ class Calibration:
         :func:`politof_node.sensor_constants.bind`)."""
         return DEFAULT_SATURATION_DN if self.saturation_dn is None else float(self.saturation_dn)
 
+    def at_frequency(self, fmod_hz: float) -> "Calibration":
+        """This calibration at modulation frequency ``fmod_hz`` [Hz]: its
+        :attr:`phase_by_fmod` entry's phase offset and wiggling table in place of the
+        top-level ones, and its :attr:`k0_by_fmod` k0 (itself when the frequency has
+        neither)."""
+        mhz = int(round(float(fmod_hz) / 1e6))
+        if abs(float(fmod_hz) / 1e6 - mhz) > 1e-6:
+            return self
+        changes = dict(self.phase_by_fmod.get(mhz) or {})
+        if mhz in self.k0_by_fmod and self.k0_by_fmod[mhz] != self.k0:
+            changes["k0"] = self.k0_by_fmod[mhz]
+        return dataclasses.replace(self, **changes) if changes else self
+
 
 #: what a phase_by_fmod entry may hold
 PHASE_BY_FMOD_KEYS = ("phase_offset_rad", "wiggle_path_m", "wiggle_error_m")
+
+
+def _mhz_key(name: str, key) -> int:
+    """A per-frequency table's key as whole MHz in 4..100, else a ConfigError naming it."""
+    try:
+        mhz = int(key)
+    except (TypeError, ValueError):
+        raise ConfigError(f"{name}: key {key!r} is not a whole number of MHz") from None
+    if not 4 <= mhz <= 100 or float(key) != mhz:
+        raise ConfigError(f"{name}: key {key!r}: a whole number of MHz in 4..100")
+    return mhz
+
+
+def _k0_by_fmod(data) -> dict:
+    """``k0_by_fmod`` checked: {MHz (int, 4-100): k0 in (0, 1.5]}."""
+    if not isinstance(data, dict):
+        raise ConfigError(f"k0_by_fmod: expected a mapping of MHz to k0, got {data!r}")
+    out = {}
+    for key, v in data.items():
+        mhz = _mhz_key("k0_by_fmod", key)
+        k = _number(f"k0_by_fmod[{mhz}]", v)
+        if not 0 < k <= 1.5:
+            raise ConfigError(f"k0_by_fmod[{mhz}]: k0 must be in (0, 1.5], got {k}")
+        out[mhz] = k
+    return out
 
 
 def _phase_by_fmod(data) -> dict:
@@ -188,12 +222,7 @@ def _phase_by_fmod(data) -> dict:
         raise ConfigError(f"phase_by_fmod: expected a mapping of MHz to entries, got {data!r}")
     out = {}
     for key, entry in data.items():
-        try:
-            mhz = int(key)
-        except (TypeError, ValueError):
-            raise ConfigError(f"phase_by_fmod: key {key!r} is not a whole number of MHz") from None
-        if not 4 <= mhz <= 100 or float(key) != mhz:
-            raise ConfigError(f"phase_by_fmod: key {key!r}: a whole number of MHz in 4..100")
+        mhz = _mhz_key("phase_by_fmod", key)
         if not isinstance(entry, dict) or sorted(entry) != sorted(PHASE_BY_FMOD_KEYS):
             raise ConfigError(f"phase_by_fmod[{mhz}]: needs exactly "
                               f"{', '.join(PHASE_BY_FMOD_KEYS)}, got {entry!r}")
@@ -255,6 +284,14 @@ class Settings:
     min_confidence: float = 0.0
     #: options of the baselines (politof_node.methods.baselines.common.BaselineOptions), by name
     baselines: dict = field(default_factory=dict)
+    #: multi-frequency depth (docs/RANGE.md): the frequency set [Hz] a depth frame is made
+    #: of (a capture's or stream's frames at other frequencies are not used); the unwrap
+    #: decision thresholds (margin chi2_second - chi2_best, largest chi2 of the best
+    #: hypothesis); the share of the removed backscatter amplitude counted as phase noise
+    frequencies_hz: list = field(default_factory=lambda: [80e6, 60e6, 50e6])
+    unwrap_min_margin: float = 13.8
+    unwrap_max_chi2: float = 13.8
+    unwrap_backscatter_error: float = 1.0
 
     def __post_init__(self):
         if self.phase_model not in ("exact", "mean"):
@@ -284,6 +321,24 @@ class Settings:
             raise ConfigError(f"dehaze_A_inf: must be > 0 DN or null, got {self.dehaze_A_inf}")
         if not isinstance(self.baselines, dict):
             raise ConfigError(f"baselines: expected a mapping of options, got {self.baselines!r}")
+        self._check_frequencies()
+        for name in ("unwrap_min_margin", "unwrap_max_chi2", "unwrap_backscatter_error"):
+            setattr(self, name, _number(name, getattr(self, name)))
+            if getattr(self, name) < 0:
+                raise ConfigError(f"{name}: must be >= 0, got {getattr(self, name)}")
+
+    def _check_frequencies(self):
+        """``frequencies_hz``: a frequency set of the MLX75027 (2-4 distinct whole MHz in
+        4-100 MHz, :func:`politof_node.frequencies.frequency_set_mhz`), as floats [Hz]."""
+        from .frequencies import frequency_set_mhz
+        f = self.frequencies_hz
+        if not isinstance(f, (list, tuple)):
+            raise ConfigError(f"frequencies_hz: expected a list of frequencies [Hz], got {f!r}")
+        try:
+            mhz = frequency_set_mhz([_number("frequencies_hz", x) for x in f])
+        except ValueError as e:
+            raise ConfigError(f"frequencies_hz: {e}") from None
+        self.frequencies_hz = [m * 1e6 for m in mhz]
 
 
 def paper_settings(**overrides) -> Settings:

@@ -171,6 +171,10 @@ def cmd_process(a) -> int:
     files = write_outputs(a.out, cap, out, ctx.geometry, dh)
     print(f"{a.method}: wrote {len(files)} files to {a.out}")
     print(f"  {resolve_sensor_constants(cap.meta, cal, st).line()}")
+    if "ambiguous" in out.images:
+        freqs = ", ".join(f"{f / 1e6:g}" for f in sorted(cap.frequencies_hz, reverse=True))
+        print(f"  unwrapped over {freqs} MHz: ambiguous "
+              f"{100 * float(np.mean(out.images['ambiguous'])):.1f} % of pixels")
     if out.state is not None:
         s = out.state
         print(f"  scattering state: sigma {s.sigma:.4f}/rad, sigma_i {s.sigma_i:.4f}/rad, "

@@ -14,7 +14,7 @@ import numpy as np
 from ..kernels import ENABLED, JIT_OPTIONS as _JIT, njit
 
 __all__ = ["ENABLED", "amplitude_root", "confidence", "depth_and_flags", "root_weights",
-           "signed_root", "subtract_backscatter", "unwrap_to_path"]
+           "signed_root", "subtract_backscatter", "unwrap_ml", "unwrap_to_path"]
 
 
 @njit(**_JIT)
@@ -169,3 +169,96 @@ def root_weights(A, ok, disc, c, R, s, saturated, c0, c1, w):
             good = ok[i, j] and not saturated[i, j]
             ok[i, j] = good
             w[i, j] = (disc[i, j] / nv) * (one if good else zero)
+
+
+@njit(**_JIT)
+def unwrap_ml(phase, sd, lam, ref, n_lo, n_hi, L_lo, L_hi, tol, min_margin, max_chi2,
+              path, chi2, margin, conf, ambiguous, wraps):
+    """:func:`politof_node.estimator.unwrap._unwrap_numpy` row by row: the maximum
+    likelihood wrap hypothesis over the frequency set, its path, chi2, margin to the
+    runner-up, confidence and the ambiguity test, in the reference's float32 operations. The
+    loop over a row's pixels is innermost and branch-free, so that it vectorizes."""
+    F, H, W = phase.shape
+    inv_two_pi = np.float32(1.0 / (2 * np.pi))
+    half = np.float32(0.5)
+    one = np.float32(1.0)
+    zero = np.float32(0.0)
+    big = np.float32(np.inf)
+    inv_lam = np.empty(F, np.float32)
+    sd_scale = np.empty(F, np.float32)
+    for k in range(F):
+        inv_lam[k] = one / lam[k]
+        sd_scale[k] = lam[k] * inv_two_pi
+    frac = np.empty((F, W), np.float32)
+    w = np.empty((F, W), np.float32)
+    inv_wsum = np.empty(W, np.float32)
+    usable = np.empty(W, np.bool_)
+    best = np.empty(W, np.float32)
+    second = np.empty(W, np.float32)
+    best_L = np.empty(W, np.float32)
+    best_n = np.empty(W, np.int32)
+    acc = np.empty(W, np.float32)
+    c2 = np.empty(W, np.float32)
+    Lk = np.empty((F, W), np.float32)
+    lo = L_lo - tol
+    hi = L_hi + tol
+    for i in range(H):
+        for j in range(W):
+            usable[j] = True
+            inv_wsum[j] = zero
+        for k in range(F):
+            for j in range(W):
+                c = phase[k, i, j] * inv_two_pi
+                fr = c - np.floor(c)                     # cycles in [0, 1)
+                frac[k, j] = zero if fr >= one else fr
+                x = one / (sd[k, i, j] * sd_scale[k])
+                wk = x * x
+                good = wk > zero and wk < big
+                usable[j] = usable[j] and good
+                w[k, j] = wk if good else one
+                inv_wsum[j] += w[k, j]
+        for j in range(W):
+            inv_wsum[j] = one / inv_wsum[j]
+            best[j] = big
+            second[j] = big
+            best_L[j] = np.float32(np.nan)
+            best_n[j] = -1
+        for n in range(n_lo, n_hi + 1):
+            fn = np.float32(n)
+            for j in range(W):
+                Lk[ref, j] = (frac[ref, j] + fn) * lam[ref]
+                acc[j] = zero
+            for k in range(F):
+                if k != ref:
+                    for j in range(W):
+                        nk = np.floor(Lk[ref, j] * inv_lam[k] - frac[k, j] + half)
+                        Lk[k, j] = (frac[k, j] + nk) * lam[k]
+            for k in range(F):
+                for j in range(W):
+                    acc[j] += w[k, j] * Lk[k, j]
+            for j in range(W):
+                acc[j] *= inv_wsum[j]                    # L_hat
+                c2[j] = zero
+            for k in range(F):
+                for j in range(W):
+                    d = Lk[k, j] - acc[j]
+                    c2[j] += w[k, j] * (d * d)
+            for j in range(W):
+                L_hat = acc[j]
+                v = c2[j] if (L_hat >= lo and L_hat <= hi) else big
+                better = v < best[j]
+                second[j] = best[j] if better else min(second[j], v)
+                best_L[j] = L_hat if better else best_L[j]
+                best_n[j] = n if better else best_n[j]
+                best[j] = v if better else best[j]
+        for j in range(W):
+            b = best[j]
+            m = second[j] - b
+            ok = (usable[j] and b <= max_chi2 and m >= min_margin and best_L[j] >= L_lo
+                  and best_L[j] <= L_hi)
+            path[i, j] = best_L[j] if ok else np.float32(np.nan)
+            chi2[i, j] = b if usable[j] else big
+            margin[i, j] = m if usable[j] else zero
+            conf[i, j] = one / (one + np.exp(-half * m)) if ok else zero
+            ambiguous[i, j] = usable[j] and not ok
+            wraps[i, j] = best_n[j] if ok else -1

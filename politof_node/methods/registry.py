@@ -50,7 +50,10 @@ class MethodContext:
     the processing node: only multi-frequency methods need it), the ``pair`` of phasor frames
     at one frequency (``pair.parallel`` may be None), ``geometry``, ``calib``, ``settings``;
     ``state`` a cached scattering state to use instead of estimating one from the pair;
-    ``stamp`` [s] of the pair, recorded in an estimated state."""
+    ``stamp`` [s] of the pair, recorded in an estimated state; ``frequency_pairs`` and
+    ``frequency_geometries`` (frequency [Hz] -> pair, geometry) the frames of a
+    multi-frequency depth frame when they come one at a time (None: from ``capture``, if
+    multi-frequency methods are run)."""
 
     capture: Optional[Capture]
     pair: PolarizerPair
@@ -59,6 +62,8 @@ class MethodContext:
     settings: Settings
     state: Optional[ScatteringState] = None
     stamp: Optional[float] = None
+    frequency_pairs: Optional[Dict[float, PolarizerPair]] = None
+    frequency_geometries: Optional[Dict[float, Geometry]] = None
 
     def parallel(self, method: str) -> Frame:
         """The parallel frame, or :class:`NeedsParallelFrame` naming ``method``."""
@@ -88,6 +93,9 @@ class Method:
     #: whether :meth:`descatter` is the method only with a state (without one it gives
     #: plain cross-polarized ToF): a streaming core then waits for the first state
     needs_state: bool = False
+    #: whether the method makes depth from the frames of several modulation frequencies
+    #: (``MethodContext.frequency_pairs``): a streaming core then groups frames by frequency
+    multi_frequency: bool = False
 
     def __init__(self, name: str, description: str):
         self.name = name
