@@ -32,6 +32,7 @@ from ..phasor import Frame
 from . import kernels
 from .corrections import ForwardDelayCorrection, WiggleCorrection
 from .flags import INVALID, NO_SIGMA
+from .glow import GlowRemoval
 from .model import unpolarized_backscatter
 from .options import RobustSettings
 from .state import ScatteringState
@@ -372,7 +373,8 @@ class RobustDescatterer(Descatterer):
     With a valid state every cross frame goes through: the amplitude root of eq. (16) with
     the state's psi, R (integrals to the back wall); if ``truncate_iterations`` > 0, that
     pass only supplies the target phase, and each further pass looks psi, R up for integrals
-    ending there (``min(back wall, phi_T)``); the last pass regularises A; then the
+    ending there (``min(back wall, phi_T)``); the last pass regularises A; with a ``glow``
+    PSF, the glow of target light is removed from the target phasor (:mod:`.glow`); then the
     shared tail with the forward-delay correction added to the path corrections, and a
     confidence with the noise of A. Intermediate passes are not regularised: they only place
     the end of the integrals, and their noise moves it by millimetres. Float32 throughout.
@@ -394,6 +396,8 @@ class RobustDescatterer(Descatterer):
         self._phi_back = (g.phi_end if g.phi_end is not None
                           else g.phi0 + 2 * np.pi).astype(np.float32)
         self._tab = None
+        self._glow = (GlowRemoval(self.robust.glow, g.shape, g.phi0)
+                      if self.robust.glow is not None else None)
         # confidence a^2 / (a^2 + kvar*var), var = 2*var(component) (own constants: the base
         # class's are private)
         sd_scale = 0.5 * g.mpr / settings.confidence_tolerance_m
@@ -621,6 +625,8 @@ class RobustDescatterer(Descatterer):
                 np.minimum(pe, self._phi_back, out=pe)
                 ur, ui, R = self._lookup(pe)
         psi = self._psi if iters == 0 else np.arctan2(ui, ur).astype(np.float32)
+        if self._glow is not None:
+            zr, zi = self._glow.remove(zr, zi, self.state.sigma)
         return Removal(A=A, zr=zr, zi=zi, m2=m2, flags=nob.view(np.uint8) << 3,  # NO_BACKSCATTER
                        psi=psi, state=self.state, confidence=self._noise_confidence, noise=wsum)
 

@@ -31,9 +31,17 @@ def _median(sigma_map) -> float:
 
 
 def estimate_state(parallel: Frame, cross: Frame, geometry: Geometry, calib: Calibration,
-                   settings: Settings, stamp: Optional[float] = None) -> ScatteringState:
+                   settings: Settings, stamp: Optional[float] = None,
+                   fog_test: bool = False) -> ScatteringState:
     """Scattering state from one parallel + cross pair (METHOD.md section 3): the median of
-    the per-pixel sigma, the calibration's alpha and k0."""
+    the per-pixel sigma, the calibration's alpha and k0. ``fog_test``: run the fog-presence
+    test (:func:`.sigma.fog_presence`, thresholds of :class:`RobustSettings`) first; without
+    fog the state is not valid (descattering gives the cross depth)."""
+    test = dict(fog_present=True)
+    if fog_test:
+        present, earl, se, n = fog_presence(parallel, cross, geometry, settings,
+                                            RobustSettings())
+        test = dict(fog_present=present, earliness=earl, earliness_se=se, test_pixels=n)
     sigma_map, amp = per_pixel_sigma(parallel, cross, geometry, settings)
     sigma = _median(sigma_map)
     return ScatteringState(sigma=sigma, sigma_i=calib.alpha * sigma, alpha=calib.alpha,
@@ -42,7 +50,8 @@ def estimate_state(parallel: Frame, cross: Frame, geometry: Geometry, calib: Cal
                            / sigma_map.size,
                            backscatter_energy=_energy(amp, parallel, cross),
                            fmod_hz=geometry.fmod_hz, phase_model=settings.phase_model,
-                           dop_origin=settings.dop_origin, stamp=stamp, sigma_map=sigma_map)
+                           dop_origin=settings.dop_origin, stamp=stamp, sigma_map=sigma_map,
+                           **test)
 
 
 def estimate_state_robust(parallel: Frame, cross: Frame, geometry: Geometry, calib: Calibration,

@@ -30,6 +30,10 @@ plain one of :mod:`politof_node.estimator` (the paper-faithful mode stays in ``S
 - ``forward_delay``: a :class:`~.corrections.ForwardDelayTable` (calibrated)
   subtracted from the path length: the late arrival of target light scattered forward by
   the fog, as a function of the state's sigma and the path.
+- ``glow``: a :class:`~.glow.GlowPSF`: the glow of target light (scattered by the fog into
+  neighbouring pixels) removed from the target phasor by a phasor deconvolution whose
+  weight follows the optical depth to each surface (:mod:`.glow`); its constants are fitted
+  to the Monte Carlo's glow (``politof_node.glowfit``).
 
 ``k0_in_fog`` and the forward-delay table are constants of the setup: fields of
 :class:`~politof_node.config.Calibration` (``k0_in_fog``, ``forward_delay_coeffs_m``,
@@ -48,6 +52,7 @@ from typing import Optional
 
 from ..config import Calibration, ConfigError
 from .corrections import ForwardDelayTable, forward_delay_of
+from .glow import GlowPSF
 
 REGULARIZATIONS = ("none", "box", "guided")
 
@@ -84,6 +89,8 @@ class RobustSettings:
     k0_in_fog: Optional[float] = None
     #: a :class:`~.corrections.ForwardDelayTable` (None: no correction)
     forward_delay: Optional[object] = None
+    #: a :class:`~.glow.GlowPSF` (None: no glow removal)
+    glow: Optional[object] = None
 
     def __post_init__(self):
         if self.regularization not in REGULARIZATIONS:
@@ -114,7 +121,7 @@ class RobustSettings:
         ``Settings.backscatter_smoothing_px``)."""
         base = dict(fog_test=False, weighted_sigma=False, truncate_sigma=False,
                     regularization="box", truncate_iterations=0, noise_confidence=False,
-                    k0_in_fog=None, forward_delay=None)
+                    k0_in_fog=None, forward_delay=None, glow=None)
         base.update(kw)
         return cls(**base)
 
@@ -136,6 +143,27 @@ def _delay_override(value):
     c = Calibration(forward_delay_coeffs_m=value.get("coeffs_m", []),
                     forward_delay_tau_max=value.get("tau_max", 0.0))
     return forward_delay_of(c)
+
+
+def _glow_override(value):
+    """A ``glow`` override: None, a GlowPSF, or a mapping ``{coeffs: [...], tau_max: ...,
+    radius_px_vga: ...}``; no coefficients: None."""
+    if value is None or isinstance(value, GlowPSF):
+        return value if value is None or value.active else None
+    if not isinstance(value, dict):
+        raise ConfigError("glow: expected null or a mapping {coeffs: [...], tau_max: ..., "
+                          f"radius_px_vga: ...}}, got {value!r}")
+    known = {"coeffs", "tau_max", "radius_px_vga"}
+    unknown = sorted(map(str, set(value) - known))
+    if unknown:
+        raise ConfigError(f"glow: unknown key(s) {', '.join(unknown)}; "
+                          f"known: {', '.join(sorted(known))}")
+    try:
+        psf = GlowPSF(tuple(float(c) for c in value.get("coeffs", [])),
+                      float(value.get("tau_max", 0.0)), float(value.get("radius_px_vga", 8.0)))
+    except (TypeError, ValueError) as e:
+        raise ConfigError(f"glow: {e}") from None
+    return psf if psf.active else None
 
 
 def _check_type(name: str, value, default) -> None:
@@ -171,10 +199,12 @@ def robust_settings_for(calib: Calibration, overrides: Optional[dict] = None) ->
                           f"known: {', '.join(sorted(names))}")
     defaults = RobustSettings()
     for k, v in ov.items():
-        if k != "forward_delay":
+        if k not in ("forward_delay", "glow"):
             _check_type(k, v, getattr(defaults, k))
     if "forward_delay" in ov:
         ov["forward_delay"] = _delay_override(ov["forward_delay"])
+    if "glow" in ov:
+        ov["glow"] = _glow_override(ov["glow"])
     kw = dict(k0_in_fog=calib.k0_in_fog, forward_delay=forward_delay_of(calib))
     kw.update(ov)
     return defaults.with_(**kw)

@@ -7,9 +7,10 @@ and the statistics the robust estimator adds (docs/REALISTIC_FOG.md):
   inverse phase variance ``|z_d|^2 / var(z_d)``;
 - :func:`truncated_sigma` / :func:`truncated_sigma_map`: per-pixel sigma from integrals that
   end where the pixel's surface is (the cross phase) instead of at the back wall;
-- :func:`fog_presence`: whether ``z_d`` arrives significantly earlier than the cross phasor
-  (``e = 1 - D_d/D_x``, D the phase excess over phi0, against its standard error from tap
-  noise); without fog the robust state is not valid and the cross depth comes out unchanged;
+- :func:`fog_presence`: whether a significant share of ``z_d`` arrives at the fog start
+  rather than at the surface (z_d split along phi0 and the cross phase, summed over pixels,
+  standard errors from the pixels' own scatter); without fog the state is not valid and the
+  cross depth comes out unchanged;
 - :func:`component_variance`, :func:`offset_variance`: the tap noise model behind the weights.
 
 Units: phases [rad], sigma [1/rad of path phase], amplitudes and offsets [DN].
@@ -102,41 +103,59 @@ def fog_presence(parallel: Frame, cross: Frame, geometry: Geometry, settings: Se
                  rs: RobustSettings):
     """The fog-presence test (module docstring) on a regular subsample of the pixels.
 
+    Fog backscatter is polarized light that arrives before the surface, from the fog start on;
+    without fog the polarization difference z_d is the surface's residual polarization (the
+    surface's phase, or a little earlier than the cross phase, which multipath delays) plus
+    tap noise of random phase. Per pixel z_d is split along the fog-start phase phi0 and
+    the cross phase phi_x: ``z_d = a exp(1j phi0) + b exp(1j phi_x)`` (a, b real [DN]), on
+    pixels whose cross phasor is measurable and whose phase excess over phi0 lies in
+    [0.3, pi - 0.3] rad (where the split is well conditioned). The earliness
+    ``e = sum(a) / sum(a + b)`` is the share of z_d at the fog start (0: the surface's phase,
+    1: all at the fog start). Fog when ``sum(a + b)`` is significant (z_d is more than noise)
+    and e exceeds ``fog_test_min_earliness``, both by ``fog_test_z`` standard errors taken
+    from the pixels' own scatter (not from a noise model, which may be wrong for a sensor).
+    Sums, not per-pixel ratios: noise averages out instead of dominating small |z_d|.
+
     Returns (present, earliness, its standard error, pixels in the test)."""
     g = geometry
     k = _stride(g.shape)
     sl = (slice(None, None, k), slice(None, None, k))
-    pr, pi, ps = parallel.re[sl], parallel.im[sl], parallel.s[sl]
     xr, xi, xs = cross.re[sl], cross.im[sl], cross.s[sl]
-    dr = pr - xr
-    di = pi - xi
-    var_d = component_variance(ps, settings) + component_variance(xs, settings)
+    dr = parallel.re[sl] - xr
+    di = parallel.im[sl] - xi
     var_x = component_variance(xs, settings)
-    a2d = dr * dr + di * di
     a2x = xr * xr + xi * xi
-    k2 = np.float32(rs.fog_test_snr ** 2)
-    use = (a2d > k2 * 2 * var_d) & (a2x > k2 * 2 * var_x)
+    use = a2x > np.float32(rs.fog_test_snr ** 2) * 2 * var_x
     use &= ~parallel.saturated[sl] & ~cross.saturated[sl]
     c0, s0 = g.cos_phi0[sl], g.sin_phi0[sl]
-    Dd = _excess_cs(dr, di, c0, s0)
     Dx = _excess_cs(xr, xi, c0, s0)
-    use &= Dx > 0.05
+    use &= (Dx > _SPLIT_MARGIN) & (Dx < np.pi - _SPLIT_MARGIN)
     n = int(np.count_nonzero(use))
     if n < 16:
         return False, float("nan"), float("nan"), n
-    Dd, Dx = Dd[use].astype(np.float64), Dx[use].astype(np.float64)
-    e = 1.0 - Dd / Dx
-    # phase standard deviations: sqrt(var/|z|^2) per component
-    sd_d = np.sqrt(var_d[use] / a2d[use])
-    sd_x = np.sqrt(var_x[use] / a2x[use])
-    sd_e = np.sqrt((sd_d / Dx) ** 2 + (Dd * sd_x / Dx ** 2) ** 2)
-    w = 1.0 / (sd_e ** 2 + 1e-4)          # 1e-4: no single pixel dominates
-    mean = float(np.sum(w * e) / np.sum(w))
-    # standard error from the weighted scatter (it contains the scene's own variation)
-    resid = e - mean
-    se = float(np.sqrt(np.sum(w * w * resid * resid)) / np.sum(w))
-    present = mean - rs.fog_test_min_earliness > rs.fog_test_z * se
-    return bool(present), mean, se, n
+    dr, di = dr[use].astype(np.float64), di[use].astype(np.float64)
+    c0, s0, Dx = c0[use], s0[use], Dx[use].astype(np.float64)
+    ax = np.sqrt(a2x[use].astype(np.float64))
+    cx, sx = xr[use] / ax, xi[use] / ax
+    sin_dx = np.sin(Dx)
+    # Im(z_d exp(-1j phi_x)) = -a sin(Dx), Im(z_d exp(-1j phi0)) = b sin(Dx)
+    a = (dr * sx - di * cx) / sin_dx
+    b = (di * c0 - dr * s0) / sin_dx
+    t = a + b
+    total = float(np.sum(t))
+    se_total = float(np.sqrt(np.sum((t - t.mean()) ** 2)))
+    if not total > 0:
+        return False, float("nan"), float("nan"), n
+    e = float(np.sum(a)) / total
+    se = float(np.sqrt(np.sum((a - e * t) ** 2))) / total
+    present = (total > rs.fog_test_z * se_total
+               and e - rs.fog_test_min_earliness > rs.fog_test_z * se)
+    return bool(present), e, se, n
+
+
+#: pixels whose cross phase excess over phi0 is within this of 0 or pi [rad] stay out of the
+#: fog test: the split of z_d along phi0 and phi_x is ill-conditioned there
+_SPLIT_MARGIN = 0.3
 
 
 # -- sigma -----------------------------------------------------------------------------------

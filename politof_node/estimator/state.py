@@ -21,7 +21,11 @@ class ScatteringState:
     backscatter amplitude |z_d| [DN] over unsaturated pixels; ``fmod_hz`` [Hz];
     ``phase_model`` and ``dop_origin`` of the backscatter model; ``stamp`` [s] of the pair;
     ``robust`` the robust estimator's options as a mapping (None: the plain estimator);
-    ``sigma_map`` (H, W) per-pixel estimates (NaN where none), kept for inspection.
+    ``sigma_map`` (H, W) per-pixel estimates (NaN where none), kept for inspection;
+    ``fog_present`` the fog-presence test's verdict (True when no test was run; False: the
+    state is not valid and descattering leaves the cross phasor as it is), ``earliness`` and
+    ``earliness_se`` the test statistic and its standard error, ``test_pixels`` the pixels
+    in the test.
     """
 
     sigma: float
@@ -36,10 +40,14 @@ class ScatteringState:
     sigma_map: Optional[np.ndarray] = field(default=None, repr=False)
     dop_origin: str = "fog_start"
     robust: Optional[dict] = None
+    fog_present: bool = True
+    earliness: float = float("nan")
+    earliness_se: float = float("nan")
+    test_pixels: int = 0
 
     @property
     def valid(self) -> bool:
-        return bool(np.isfinite(self.sigma) and self.sigma > 0)
+        return bool(self.fog_present and np.isfinite(self.sigma) and self.sigma > 0)
 
     def scalars(self) -> dict:
         """The state without its image (what the scattering-state message carries)."""
@@ -47,31 +55,19 @@ class ScatteringState:
                     valid_fraction=self.valid_fraction,
                     backscatter_energy=self.backscatter_energy, fmod_hz=self.fmod_hz,
                     phase_model=self.phase_model, dop_origin=self.dop_origin,
-                    stamp=self.stamp, robust=self.robust)
+                    stamp=self.stamp, robust=self.robust, fog_present=self.fog_present,
+                    earliness=self.earliness, earliness_se=self.earliness_se,
+                    test_pixels=self.test_pixels)
 
 
 @dataclass
 class RobustState(ScatteringState):
-    """:class:`ScatteringState` plus what the robust estimation found.
+    """:class:`ScatteringState` plus what the robust estimation found: ``sigma_unweighted``
+    (plain median, for comparison)."""
 
-    ``fog_present`` (the fog-presence test's verdict; True when the test is off),
-    ``earliness`` and ``earliness_se`` (the test statistic and its standard error),
-    ``test_pixels`` (pixels in the test), ``sigma_unweighted`` (plain median, for comparison).
-    """
-
-    fog_present: bool = True
-    earliness: float = float("nan")
-    earliness_se: float = float("nan")
-    test_pixels: int = 0
     sigma_unweighted: float = float("nan")
-
-    @property
-    def valid(self) -> bool:
-        return bool(self.fog_present and np.isfinite(self.sigma) and self.sigma > 0)
 
     def scalars(self) -> dict:
         d = super().scalars()
-        d.update(fog_present=self.fog_present, earliness=self.earliness,
-                 earliness_se=self.earliness_se, test_pixels=self.test_pixels,
-                 sigma_unweighted=self.sigma_unweighted)
+        d.update(sigma_unweighted=self.sigma_unweighted)
         return d

@@ -56,7 +56,7 @@ class EstimatorMethod(Method):
         rs = self.robust_options(ctx.calib)
         if rs is None:
             return estimate_state(par, ctx.pair.cross, ctx.geometry, ctx.calib, ctx.settings,
-                                  stamp=ctx.stamp)
+                                  stamp=ctx.stamp, fog_test=True)
         return estimate_state_robust(par, ctx.pair.cross, ctx.geometry, ctx.calib,
                                      ctx.settings, rs, stamp=ctx.stamp)
 

@@ -105,12 +105,17 @@ class RealisticPhasors(ExpectedPhasors):
     ``s_bs_diag`` (H, W) float32, ``z_bs_diag`` (H, W) complex64 [e-/s per tap]: Stokes U in
     the camera frame (along +45 degrees minus -45 degrees from the source's polarizer). A
     polarizer at angle theta with leak eps passes ``(1 - eps)/2 * sin(2 theta)`` of it.
-    ``components`` keeps named parts (offsets [e-/s per tap]) for inspection.
+    ``components`` keeps named parts (offsets [e-/s per tap]) for inspection and
+    ``component_z`` their phasors (complex64 [e-/s per tap]): ``direct_pol``,
+    ``direct_unpol`` (the direct target light), ``NAME_I``/``NAME_Q`` (Stokes I and Q of
+    ``single``, ``multiple``, ``glow``) and ``forward``, ``interreflection`` (unpolarized);
+    :func:`cross_components` gives what the cross frame sees of each.
     """
 
     s_bs_diag: Optional[np.ndarray] = None
     z_bs_diag: Optional[np.ndarray] = None
     components: Dict[str, np.ndarray] = field(default_factory=dict)
+    component_z: Dict[str, np.ndarray] = field(default_factory=dict)
 
     def at_angle(self, angle_deg: float, leak: float = DEFAULT_POLARIZER_LEAK,
                  illumination: bool = True):
@@ -213,6 +218,7 @@ class RealisticWorld(World):
         ind_z = [np.zeros(shape, np.complex128) for _ in freqs]
         surf_classes = [c for c in ("forward", "interreflection") if c in eff]
         comps: Dict[str, np.ndarray] = {}
+        surf_z: List[Dict[str, np.ndarray]] = [{} for _ in freqs]
         if mcres is not None:
             for c in vol_classes:
                 mc_cls = "reflected" if c == "glow" else c
@@ -232,9 +238,13 @@ class RealisticWorld(World):
                 for c in surf_classes:
                     E, _ = mcres.indirect_irradiance(sid, (c,), None)
                     comps[c] = (E * to_pixel).astype(np.float32)
+                    for j, f in enumerate(freqs):
+                        surf_z[j][c] = mcres.indirect_irradiance(sid, (c,), f)[1] * to_pixel
         for name, (a, q, _) in parts_s.items():
             comps[f"{name}_I"] = a.astype(np.float32)
             comps[f"{name}_Q"] = q.astype(np.float32)
+        comps["direct_pol"] = self._s_target_pol.astype(np.float32)
+        comps["direct_unpol"] = self._s_target_unpol.astype(np.float32)
         s_I = sum(p[0] for p in parts_s.values())
         s_Q = sum(p[1] for p in parts_s.values())
         s_U = sum(p[2] for p in parts_s.values())
@@ -248,6 +258,11 @@ class RealisticWorld(World):
             z_Q = sum(p[j][1] for p in parts_z.values())
             z_U = sum(p[j][2] for p in parts_z.values())
             e_t = np.exp(1j * phase_rad_from_path_m(self._path, f))
+            cz = {f"{name}_{x}": (k0 * p[j][i]).astype(np.complex64)
+                  for name, p in parts_z.items() for i, x in enumerate("IQ")}
+            cz.update({c: (k0 * v * e_t).astype(np.complex64) for c, v in surf_z[j].items()})
+            cz["direct_pol"] = (k0 * self._s_target_pol * e_t).astype(np.complex64)
+            cz["direct_unpol"] = (k0 * self._s_target_unpol * e_t).astype(np.complex64)
             self._phasors[f] = RealisticPhasors(
                 fmod_hz=f, k0=k0,
                 s_target_pol=self._s_target_pol.astype(np.float32),
@@ -258,7 +273,8 @@ class RealisticWorld(World):
                 z_bs_pol=(k0 * z_Q).astype(np.complex64),
                 z_bs_unpol=(k0 * (z_I - z_Q)).astype(np.complex64),
                 ambient=self._ambient, dark_e_per_s=float(self.sensor.dark_current_e_per_s),
-                s_bs_diag=s_bd, z_bs_diag=(k0 * z_U).astype(np.complex64), components=comps)
+                s_bs_diag=s_bd, z_bs_diag=(k0 * z_U).astype(np.complex64), components=comps,
+                component_z=cz)
 
     def metadata(self) -> dict:
         meta = super().metadata()
@@ -277,6 +293,44 @@ class RealisticWorld(World):
                                    "bin_px": self._mc.bin_px, "seconds": round(self._mc.seconds, 2),
                                    **{k: round(v, 6) for k, v in self._mc.info.items()}}
         return meta
+
+
+#: the component shares :func:`cross_components` reports, in order
+SHARES = ("direct", "backscatter", "glow", "forward", "interreflection")
+
+
+def cross_components(ph: RealisticPhasors, angle_deg: float = 90.0,
+                     leak: float = DEFAULT_POLARIZER_LEAK) -> Dict[str, tuple]:
+    """What the detector polarizer at ``angle_deg`` (the cross frame by default) passes of each
+    part of the light: {name of :data:`SHARES`: (offset (H, W) float64, phasor (H, W)
+    complex128) [e-/s per tap]}. ``backscatter`` is fog-only light (single and multiple
+    scattering), ``glow`` target light the fog scattered on its way to the camera,
+    ``forward`` source light the fog scattered on its way to the surface, ``interreflection``
+    light from other surfaces; parts a world does not simulate are zero."""
+    th = math.radians(float(angle_deg))
+    tp = math.cos(th) ** 2 + leak * math.sin(th) ** 2
+    tu = 0.5 * (1.0 + leak)
+    c, cz = ph.components, ph.component_z
+    zero = np.zeros(ph.s_target_pol.shape)
+
+    def stokes(name):
+        if f"{name}_I" not in c:
+            return zero, zero.astype(np.complex128)
+        sI, sQ = c[f"{name}_I"].astype(np.float64), c[f"{name}_Q"].astype(np.float64)
+        zI, zQ = cz[f"{name}_I"].astype(np.complex128), cz[f"{name}_Q"].astype(np.complex128)
+        return tp * sQ + tu * (sI - sQ), tp * zQ + tu * (zI - zQ)
+
+    def unpol(name):
+        if name not in c:
+            return zero, zero.astype(np.complex128)
+        return tu * c[name].astype(np.float64), tu * cz[name].astype(np.complex128)
+
+    single, multiple = stokes("single"), stokes("multiple")
+    return {"direct": (tp * c["direct_pol"] + tu * c["direct_unpol"].astype(np.float64),
+                       tp * cz["direct_pol"] + tu * cz["direct_unpol"].astype(np.complex128)),
+            "backscatter": (single[0] + multiple[0], single[1] + multiple[1]),
+            "glow": stokes("glow"), "forward": unpol("forward"),
+            "interreflection": unpol("interreflection")}
 
 
 def _as_realistic_fog(fog) -> RealisticFog:

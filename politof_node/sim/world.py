@@ -335,6 +335,12 @@ class World:
         return self._range.astype(np.float32)
 
     @property
+    def surface_index(self) -> np.ndarray:
+        """(H, W) int index into ``scene.surfaces`` of the surface each pixel sees (0: the
+        chamber)."""
+        return self._hits.surface.reshape(self.shape)
+
+    @property
     def path_gt(self) -> np.ndarray:
         """(H, W) float32 round-trip path [m] source -> surface -> camera (every pixel)."""
         return self._path.astype(np.float32)

@@ -1,0 +1,106 @@
+"""The glow PSF (:class:`politof_node.estimator.glow.GlowPSF`) fitted to the Monte Carlo's glow
+of target light, and the object pixels the glow benchmark scores (docs/REALISTIC_FOG.md
+section 8).
+
+The Monte Carlo tallies, per pixel and per component, what the cross frame sees
+(:func:`~.realistic.cross_components`): the light that leaves the surfaces towards the camera
+(direct, forward-scattered on the way in, interreflected) and the part of it the fog scattered
+into the pixel on the way back (``glow``). :func:`fit_glow_psf` finds the kernel width and the
+polynomial ``w(tau)`` for which ``K * (w(tau) x)`` best explains the glow phasor (least
+squares over every pixel, complex), with ``tau = sigma (phi_T - phi0)`` from each capture's
+own scattering state and the surface's true path phase: the same optical depth the
+descatterer computes from its state. The fit uses the physics (the tallies), never the depth
+error of scored captures.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import List, Sequence
+
+import numpy as np
+
+from .estimator.glow import GlowPSF, blur
+from .units import phase_rad_from_path_m
+from .sim.realistic import RealisticWorld, cross_components
+
+
+@dataclass
+class GlowSample:
+    """One world's tallies in the cross frame: ``surface`` light leaving the surfaces (direct +
+    forward + interreflection) and ``glow`` phasors (H, W) complex128 [e-/s per tap], ``tau``
+    (H, W) the state's optical depth to each surface (0 where there is none)."""
+
+    surface: np.ndarray
+    glow: np.ndarray
+    tau: np.ndarray
+
+
+def glow_sample(world: RealisticWorld, sigma: float, phi0, fmod_hz: float = 80e6) -> GlowSample:
+    """The tallies of ``world`` at ``fmod_hz`` with the optical depth of a state of ``sigma``
+    [1/rad] over the geometry's fog-start phase ``phi0`` (H, W) [rad]."""
+    parts = cross_components(world.expected_phasors(fmod_hz))
+    surface = parts["direct"][1] + parts["forward"][1] + parts["interreflection"][1]
+    phi_t = phase_rad_from_path_m(np.asarray(world.path_gt, np.float64), fmod_hz)
+    tau = np.where(np.isfinite(phi_t), sigma * (phi_t - np.asarray(phi0, np.float64)), 0.0)
+    return GlowSample(surface=surface, glow=parts["glow"][1], tau=np.maximum(tau, 0.0))
+
+
+def _basis(sample: GlowSample, sigma_px: float, degree: int) -> List[np.ndarray]:
+    """K * (tau^k x), k = 1..degree, complex (H, W) each."""
+    out = []
+    for k in range(1, degree + 1):
+        t = (sample.tau ** k)
+        re = blur((t * sample.surface.real).astype(np.float32), sigma_px)
+        im = blur((t * sample.surface.imag).astype(np.float32), sigma_px)
+        out.append(re.astype(np.float64) + 1j * im.astype(np.float64))
+    return out
+
+
+def fit_glow_psf(samples: Sequence[GlowSample], radii_px_vga=(2, 3, 4, 6, 8, 11, 16, 22, 32),
+                 degree: int = 2):
+    """The :class:`GlowPSF` that explains the samples' glow best: for each kernel width of
+    ``radii_px_vga`` [px at 640 px width] the least-squares coefficients, then the width with
+    the smallest residual. Returns (psf, share of the glow power it leaves unexplained)."""
+    if not samples:
+        raise ValueError("fit_glow_psf: no samples")
+    W = samples[0].tau.shape[1]
+    power = sum(float(np.sum(np.abs(s.glow) ** 2)) for s in samples)
+    if not power > 0:
+        raise ValueError("fit_glow_psf: the samples have no glow (no fog)")
+    best = None
+    for r in radii_px_vga:
+        rows, rhs = [], []
+        for s in samples:
+            B = _basis(s, r * W / 640.0, degree)
+            X = np.stack([b.ravel() for b in B], axis=1)
+            rows.append(np.concatenate([X.real, X.imag]))
+            rhs.append(np.concatenate([s.glow.ravel().real, s.glow.ravel().imag]))
+        A, y = np.concatenate(rows), np.concatenate(rhs)
+        c, *_ = np.linalg.lstsq(A, y, rcond=None)
+        res = float(np.sum((A @ c - y) ** 2)) / power
+        if best is None or res < best[0]:
+            best = (res, r, c)
+    res, r, c = best
+    lit = np.concatenate([s.tau[np.abs(s.surface) > 0] for s in samples])
+    tau_max = float(np.percentile(lit, 99)) if lit.size else 0.0
+    return GlowPSF(tuple(float(v) for v in c), tau_max, float(r)), res
+
+
+#: an object pixel's fog-free direct light in the cross frame must be at least this share of
+#: the median over the objects' pixels ("enough signal": grazing and shadowed pixels are out)
+MIN_OBJECT_SIGNAL = 0.1
+
+
+def object_mask(world: RealisticWorld, fmod_hz: float = 80e6,
+                min_signal: float = MIN_OBJECT_SIGNAL) -> np.ndarray:
+    """(H, W) bool: the pixels that see one of the scene's objects (not the chamber's walls,
+    floor, ceiling or back) with enough direct light in the cross frame (``min_signal`` of
+    the objects' median). ``world`` should be the scene without fog (the direct light is the
+    surface's, not the fog's attenuation of it)."""
+    H, W = world.shape
+    surf = world.surface_index != 0
+    surf &= np.isfinite(world.depth_gt)
+    direct = cross_components(world.expected_phasors(fmod_hz))["direct"][0]
+    if not np.any(surf):
+        return surf
+    return surf & (direct >= min_signal * float(np.median(direct[surf])))

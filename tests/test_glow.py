@@ -1,0 +1,138 @@
+"""Issue 15, the model half: glow removal by phasor deconvolution, the fog-presence test that
+does not fire in clear air, and the cross depth bit for bit without fog."""
+import dataclasses
+
+import numpy as np
+import pytest
+
+from politof_node.config import Calibration, ConfigError, Settings
+from politof_node.estimator import RobustSettings, robust_settings_for
+from politof_node.estimator.glow import GlowPSF, GlowRemoval, add_glow
+from politof_node.methods import get_method, make_context
+from politof_node.methods.robust import run_robust
+from politof_node.sim import Camera, SensorModel, World
+from politof_node.sim.geometry import make_scene
+
+PSF = GlowPSF(coeffs=(0.7, 0.15), tau_max=2.5, radius_px_vga=10.0)
+
+
+def _synthetic(H=120, W=160, sigma=0.9):
+    """A direct target phasor image (a near box in front of a far background, amplitudes that
+    differ), the fog-start phase and the optical depth the removal computes from them."""
+    yy, xx = np.mgrid[0:H, 0:W]
+    phi0 = np.full((H, W), 0.9, np.float32)
+    near = (abs(xx - W / 2) < W / 6) & (abs(yy - H / 2) < H / 5)
+    phase = np.where(near, 1.6, 2.6).astype(np.float32)
+    amp = np.where(near, 300.0, 60.0).astype(np.float32) * (1 + 0.2 * np.sin(xx / 7.0))
+    xr = (amp * np.cos(phase)).astype(np.float32)
+    xi = (amp * np.sin(phase)).astype(np.float32)
+    tau = sigma * (phase - phi0)
+    return xr, xi, phi0, tau
+
+
+def test_deconvolution_inverts_a_known_psf_blur():
+    xr, xi, phi0, tau = _synthetic()
+    sigma = 0.9
+    W = xr.shape[1]
+    w = PSF.weight(tau)
+    yr, yi = add_glow(xr, xi, w, PSF.radius_px_vga * W / 640)
+    glow = np.hypot(yr - xr, yi - xi)
+    rem = GlowRemoval(PSF, xr.shape, phi0)
+    er, ei = rem.remove(yr, yi, sigma)
+    err = np.hypot(er - xr, ei - xi)
+    amp = np.hypot(xr, xi)
+    # the glow is large (a third of the direct light and more) and leaves less than 3 % of
+    # itself; the phase of every pixel comes back to a few mrad (the blur moved it by far more)
+    assert np.median(glow / amp) > 0.3
+    assert np.sum(err ** 2) < 0.03 ** 2 * np.sum(glow ** 2)
+    dphi_before = np.abs(np.angle((yr + 1j * yi) / (xr + 1j * xi)))
+    dphi_after = np.abs(np.angle((er + 1j * ei) / (xr + 1j * xi)))
+    assert np.percentile(dphi_before, 99) > 0.05
+    assert np.percentile(dphi_after, 99) < 0.01
+
+
+def test_no_optical_depth_is_a_no_op_bit_for_bit():
+    xr, xi, phi0, _ = _synthetic()
+    rem = GlowRemoval(PSF, xr.shape, phi0)
+    for sigma in (0.0, float("nan")):
+        er, ei = rem.remove(xr, xi, sigma)
+        assert er is xr and ei is xi
+    off = GlowRemoval(GlowPSF(coeffs=(0.0, 0.0), tau_max=2.0), xr.shape, phi0)
+    er, ei = off.remove(xr, xi, 0.8)
+    assert er is xr and ei is xi
+    assert np.all(PSF.weight(np.zeros(5)) == 0)
+
+
+def test_glow_option_is_validated_and_round_trips():
+    rs = robust_settings_for(Calibration(), {"glow": {"coeffs": [0.5, 0.1], "tau_max": 2.0,
+                                                      "radius_px_vga": 6}})
+    assert rs.glow == GlowPSF((0.5, 0.1), 2.0, 6.0)
+    assert robust_settings_for(Calibration(), {"glow": None}).glow is None
+    with pytest.raises(ConfigError, match="unknown key"):
+        robust_settings_for(Calibration(), {"glow": {"coef": [1]}})
+    with pytest.raises(ConfigError, match="glow"):
+        robust_settings_for(Calibration(), {"glow": "on"})
+    with pytest.raises(ConfigError, match="radius_px_vga"):
+        GlowPSF((0.5,), 1.0, 0.0)
+
+
+def _depolarizing(scene: int):
+    s = make_scene(scene)
+    s.objects = [dataclasses.replace(o, dop=0.0) for o in s.objects]
+    s.chamber = dataclasses.replace(s.chamber, dop=0.0)
+    return s
+
+
+def _capture(scene, fog, seed, dop_zero=True, w=96, h=72):
+    sc = _depolarizing(scene) if dop_zero else scene
+    world = World(sc, fog, Camera.default(w, h), SensorModel(noise=True), seed)
+    return world.capture(angles_deg=(90.0, 0.0), fmod_hz=80e6)
+
+
+@pytest.mark.parametrize("scene,seed", [(0, 1), (3, 2), (7, 3)])
+def test_without_fog_every_method_gives_the_cross_depth_exactly(scene, seed):
+    """Perfectly depolarizing surfaces, no fog, tap noise: the polarization difference is pure
+    noise; the fog test must not fire, and `polarimetric` and `robust` (with and without the
+    glow removal) give the cross depth bit for bit."""
+    cal, st = Calibration(), Settings()
+    ctx = make_context(_capture(scene, "none", seed), cal, st)
+    cross = get_method("cross")(ctx).depth
+    for name in ("polarimetric", "robust"):
+        out = get_method(name)(make_context(ctx.capture, cal, st))
+        assert not out.state.fog_present and not out.state.valid, name
+        assert np.array_equal(out.depth, cross, equal_nan=True), name
+    out = run_robust(make_context(ctx.capture, cal, st), robust_settings_for(cal).with_(glow=PSF))
+    assert np.array_equal(out.depth, cross, equal_nan=True)
+
+
+def test_fog_test_false_in_clear_air_true_in_fog():
+    cal, st = Calibration(), Settings()
+    rs = RobustSettings()
+    from politof_node.estimator import fog_presence
+    for scene, seed in ((1, 4), (5, 5)):
+        for dop_zero in (True, False):
+            ctx = make_context(_capture(scene, "none", seed, dop_zero), cal, st)
+            present, e, se, n = fog_presence(ctx.pair.parallel, ctx.pair.cross, ctx.geometry,
+                                             st, rs)
+            assert not present and n > 100, (scene, dop_zero, e, se)
+        for fog in ("thin", "medium", "thick"):
+            ctx = make_context(_capture(scene, fog, seed, True), cal, st)
+            present, e, se, n = fog_presence(ctx.pair.parallel, ctx.pair.cross, ctx.geometry,
+                                             st, rs)
+            assert present and e > 0.3, (scene, fog, e, se)
+
+
+def test_noise_far_above_the_model_does_not_pass_the_fog_test():
+    """The test takes its standard errors from the pixels' scatter, not from the settings'
+    noise model: with tap noise 10x what the settings assume it still says no fog."""
+    cal, st = Calibration(), Settings()
+    cap = _capture(2, "none", 6)
+    rng = np.random.default_rng(0)
+    taps = cap.taps.astype(np.float64)
+    taps += rng.normal(0, 10 * st.read_noise_dn + 20, taps.shape)
+    noisy = dataclasses.replace(cap, taps=taps.astype(cap.taps.dtype))
+    ctx = make_context(noisy, cal, st)
+    from politof_node.estimator import fog_presence
+    present, e, se, n = fog_presence(ctx.pair.parallel, ctx.pair.cross, ctx.geometry, st,
+                                     RobustSettings())
+    assert not present, (e, se, n)
