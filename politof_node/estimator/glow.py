@@ -93,7 +93,7 @@ class GlowRemoval:
     phase ``phi0`` (H, W) [rad] (module docstring). ``iterations`` of the fixed point on the
     subsampled grid."""
 
-    def __init__(self, psf: GlowPSF, shape, phi0, iterations: int = 12):
+    def __init__(self, psf: GlowPSF, shape, phi0, iterations: int = 8):
         self.psf = psf
         H, W = shape
         self.shape = (H, W)
@@ -104,16 +104,18 @@ class GlowRemoval:
         self.iterations = int(iterations)
         phi0_s = cv2.resize(np.asarray(phi0, np.float32), self.small,
                             interpolation=cv2.INTER_AREA)
-        self._c0, self._s0 = np.cos(phi0_s), np.sin(phi0_s)
+        self._phi0_s = np.mod(phi0_s, np.float32(2 * np.pi)).astype(np.float32)
         #: the largest weight the PSF gives (sets the damping of the fixed point)
         self._wmax = float(np.max(psf.weight(np.linspace(0.0, psf.tau_max, 257))))
 
     def weights(self, xr_s, xi_s, sigma: float):
         """w(tau) on the subsampled grid from a subsampled target phasor: tau = sigma
         (phi_T - phi0) with phi_T its phase, taken as the excess over phi0 in [0, 2 pi)."""
-        D = np.arctan2(xi_s * self._c0 - xr_s * self._s0, xr_s * self._c0 + xi_s * self._s0)
+        D = cv2.phase(xr_s, xi_s)                        # [0, 2 pi), ~2e-4 rad: ample for w
+        D -= self._phi0_s
         D += np.float32(2 * np.pi) * (D < 0)
-        return self.psf.weight(np.float32(sigma) * D)
+        D *= np.float32(sigma)
+        return self.psf.weight(D)
 
     def remove(self, yr, yi, sigma: float):
         """(x real, x imag): the direct target phasor (new float32 (H, W) arrays), or ``yr``,
@@ -139,3 +141,8 @@ class GlowRemoval:
         xr = yr - cv2.resize(gr, (W, H), interpolation=lin)
         xi = yi - cv2.resize(gi, (W, H), interpolation=lin)
         return xr, xi
+
+
+#: the PSF fitted to the Monte Carlo's glow of the calibration scenes 6-9 in thin, medium and
+#: thick fog (``python -m politof_node.cli.loso --fit-psf``, docs/REALISTIC_FOG.md section 8)
+MONTE_CARLO_PSF = GlowPSF(coeffs=(0.7, 0.15), tau_max=2.5, radius_px_vga=10.0)
