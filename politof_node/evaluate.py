@@ -4,7 +4,8 @@ Metrics (the seed paper's Tables 1-2): RMSE [cm], relative error mean(|d - gt| /
 absolute relative error, the paper's reference [12]), and the standard deviation of the error
 [cm]; each over the pixels where both the ground truth and the method's depth exist, with that
 coverage reported, so methods that give depth on part of the image are scored on their own
-coverage. Per density, figures are means over the captures (the paper averages over scenes).
+coverage. Regions (:data:`SCORE_REGIONS`): the seed paper's centre crop, the full frame, or
+the scene's object pixels (not the chamber's walls). Per density, figures are means over the captures (the paper averages over scenes).
 """
 from __future__ import annotations
 
@@ -17,6 +18,19 @@ from typing import Dict, Iterable, List, Sequence
 import numpy as np
 
 from .regions import region_mask
+
+#: the scoring regions of :func:`evaluate_capture`: the region names of :mod:`.regions` and
+#: ``object`` (the scene's object pixels, :mod:`.object_pixels`; simulated captures only)
+SCORE_REGIONS = ("paper", "full", "object")
+
+
+def score_mask(cap, region: str = "paper"):
+    """(H, W) bool pixels scored on ``cap`` for ``region`` of :data:`SCORE_REGIONS` (None:
+    every pixel)."""
+    if region == "object":
+        from .object_pixels import capture_object_mask
+        return capture_object_mask(cap)
+    return region_mask(cap.shape, region)
 
 FOG_ORDER = ["none", "thin", "medium", "thick"]
 
@@ -189,14 +203,15 @@ def plot_depth_and_error(gt, depths: Dict[str, np.ndarray], path, title: str = "
 
 def evaluate_capture(cap, name: str, methods: Iterable[str], calib, settings,
                      keep_depth: bool = False, region: str = "paper"):
-    """Rows for one capture (and the depth maps when ``keep_depth``), scored on ``region``."""
+    """Rows for one capture (and the depth maps when ``keep_depth``), scored on ``region``
+    (:func:`score_mask`)."""
     from .methods import make_context, get_method
     if cap.depth_gt is None:
         raise ValueError(f"{name}: the capture has no depth_gt to evaluate against")
     rows: List[Row] = []
     depths: Dict[str, np.ndarray] = {}
     ctx = make_context(cap, calib, settings)
-    mask = region_mask(cap.shape, region)
+    mask = score_mask(cap, region)
     fns = {m: get_method(m) for m in methods}          # an unknown name is an error at once
     for m, fn in fns.items():
         common = dict(capture=name, scene=str(cap.meta.get("scene", "")),

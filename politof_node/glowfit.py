@@ -1,6 +1,5 @@
 """The glow PSF (:class:`politof_node.estimator.glow.GlowPSF`) fitted to the Monte Carlo's glow
-of target light, and the object pixels the glow benchmark scores (docs/REALISTIC_FOG.md
-section 8).
+of target light (docs/REALISTIC_FOG.md section 8).
 
 The Monte Carlo tallies, per pixel and per component, what the cross frame sees
 (:func:`~.realistic.cross_components`): the light that leaves the surfaces towards the camera
@@ -56,11 +55,16 @@ def _basis(sample: GlowSample, sigma_px: float, degree: int) -> List[np.ndarray]
     return out
 
 
-def fit_glow_psf(samples: Sequence[GlowSample], radii_px_vga=(2, 3, 4, 6, 8, 11, 16, 22, 32),
-                 degree: int = 2):
+#: kernel widths [px at 640 px width] :func:`fit_glow_psf` tries (a factor sqrt(2) apart)
+RADII_PX_VGA = tuple(float(round(2 * 2 ** (k / 2), 1)) for k in range(14))
+
+
+def fit_glow_psf(samples: Sequence[GlowSample], radii_px_vga=RADII_PX_VGA, degree: int = 2):
     """The :class:`GlowPSF` that explains the samples' glow best: for each kernel width of
     ``radii_px_vga`` [px at 640 px width] the least-squares coefficients, then the width with
-    the smallest residual. Returns (psf, share of the glow power it leaves unexplained)."""
+    the smallest residual. Returns (psf, share of the glow power it leaves unexplained).
+    A best width at either end of the grid is an error (the grid, not the glow, would decide
+    it)."""
     if not samples:
         raise ValueError("fit_glow_psf: no samples")
     W = samples[0].tau.shape[1]
@@ -81,26 +85,9 @@ def fit_glow_psf(samples: Sequence[GlowSample], radii_px_vga=(2, 3, 4, 6, 8, 11,
         if best is None or res < best[0]:
             best = (res, r, c)
     res, r, c = best
+    if r in (min(radii_px_vga), max(radii_px_vga)):
+        raise ValueError(f"fit_glow_psf: the best kernel width {r:g} px is at the end of the "
+                         f"grid {min(radii_px_vga):g}-{max(radii_px_vga):g} px")
     lit = np.concatenate([s.tau[np.abs(s.surface) > 0] for s in samples])
     tau_max = float(np.percentile(lit, 99)) if lit.size else 0.0
     return GlowPSF(tuple(float(v) for v in c), tau_max, float(r)), res
-
-
-#: an object pixel's fog-free direct light in the cross frame must be at least this share of
-#: the median over the objects' pixels ("enough signal": grazing and shadowed pixels are out)
-MIN_OBJECT_SIGNAL = 0.1
-
-
-def object_mask(world: RealisticWorld, fmod_hz: float = 80e6,
-                min_signal: float = MIN_OBJECT_SIGNAL) -> np.ndarray:
-    """(H, W) bool: the pixels that see one of the scene's objects (not the chamber's walls,
-    floor, ceiling or back) with enough direct light in the cross frame (``min_signal`` of
-    the objects' median). ``world`` should be the scene without fog (the direct light is the
-    surface's, not the fog's attenuation of it)."""
-    H, W = world.shape
-    surf = world.surface_index != 0
-    surf &= np.isfinite(world.depth_gt)
-    direct = cross_components(world.expected_phasors(fmod_hz))["direct"][0]
-    if not np.any(surf):
-        return surf
-    return surf & (direct >= min_signal * float(np.median(direct[surf])))

@@ -136,3 +136,60 @@ def test_noise_far_above_the_model_does_not_pass_the_fog_test():
     present, e, se, n = fog_presence(ctx.pair.parallel, ctx.pair.cross, ctx.geometry, st,
                                      RobustSettings())
     assert not present, (e, se, n)
+
+
+# -- the Monte Carlo's component tallies, object pixels, the PSF fit ------------------------
+
+@pytest.fixture(scope="module")
+def thick_world():
+    from politof_node.sim.realistic import RealisticWorld
+    return RealisticWorld.from_params(scene=0, fog="thick", width=48, height=36, seed=0,
+                                      photons=20_000)
+
+
+def test_component_tallies_add_up_to_the_cross_frame(thick_world):
+    from politof_node.sim.realistic import SHARES, cross_components
+    ph = thick_world.expected_phasors(80e6)
+    parts = cross_components(ph)
+    assert list(parts) == list(SHARES)
+    s, z = ph.at_angle(90.0)
+    s_sum = sum(p[0] for p in parts.values())
+    z_sum = sum(p[1] for p in parts.values())
+    light = s - ph.ambient - np.float32(ph.dark_e_per_s)
+    assert np.allclose(s_sum, light, rtol=1e-4, atol=1e-3 * float(light.max()))
+    assert np.allclose(z_sum, z, rtol=1e-4, atol=1e-3 * float(np.abs(z).max()))
+    assert float(parts["glow"][0].sum()) > 0.1 * float(parts["direct"][0].sum())
+
+
+def test_object_pixels_are_the_objects_with_signal(thick_world):
+    from politof_node.object_pixels import capture_object_mask, object_mask
+    from politof_node.sim.realistic import RealisticWorld
+    clear = RealisticWorld.from_params(scene=0, fog="none", width=48, height=36, seed=0,
+                                       photons=5_000)
+    m = object_mask(clear)
+    walls = clear.surface_index == 0
+    assert m.any() and not np.any(m & walls)
+    objects = ~walls & np.isfinite(clear.depth_gt)
+    assert np.count_nonzero(m) > 0.8 * np.count_nonzero(objects)
+    # a capture's object pixels are its scene's without fog, whatever its fog
+    cap = thick_world.capture(angles_deg=(90.0, 0.0), fmod_hz=80e6)
+    assert np.array_equal(capture_object_mask(cap), m)
+    bad = dataclasses.replace(cap, meta={k: v for k, v in cap.meta.items() if k != "scene"})
+    with pytest.raises(ValueError, match="scene"):
+        capture_object_mask(bad)
+
+
+def test_the_fit_recovers_a_known_psf():
+    from politof_node.glowfit import RADII_PX_VGA, GlowSample, fit_glow_psf
+    true = GlowPSF(coeffs=(0.6, 0.2), tau_max=3.0, radius_px_vga=RADII_PX_VGA[6])
+    samples = []
+    for sigma in (0.3, 0.6, 0.9):
+        xr, xi, phi0, tau = _synthetic(sigma=sigma)
+        yr, yi = add_glow(xr, xi, true.weight(tau), true.radius_px_vga * xr.shape[1] / 640)
+        samples.append(GlowSample(surface=xr + 1j * xi.astype(np.float64),
+                                  glow=(yr - xr) + 1j * (yi - xi).astype(np.float64),
+                                  tau=tau.astype(np.float64)))
+    psf, unexplained = fit_glow_psf(samples)
+    assert psf.radius_px_vga == true.radius_px_vga
+    assert np.allclose(psf.coeffs, true.coeffs, atol=0.01)
+    assert unexplained < 1e-3

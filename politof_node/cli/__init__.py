@@ -276,8 +276,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("captures", nargs="+", help="capture files or directories of them")
     p.add_argument("--out", required=True)
     p.add_argument("--methods", type=lambda s: s.split(","), default=["cross", "polarimetric"])
-    p.add_argument("--region", choices=["paper", "full"], default="paper",
-                   help="score on the seed paper's 380x240 centre crop (default) or the full frame")
+    p.add_argument("--region", choices=["paper", "full", "object"], default="paper",
+                   help="score on the seed paper's 380x240 centre crop (default), the full "
+                        "frame, or the scene's object pixels (simulated captures)")
     common_config(p)
     p.set_defaults(fn=cmd_evaluate)
 

@@ -28,6 +28,7 @@ import numpy as np
 
 from ..capture import load_capture
 from ..config import Calibration, Settings, load_calibration, load_settings, paper_settings
+from ..object_pixels import capture_object_mask
 from ..regions import paper_crop
 from ..calibration.robust_fit import RobustCalibration, calibrate
 from ..estimator import RobustSettings
@@ -185,14 +186,16 @@ def run_ablation(eval_dir, cal_dir, calib: Optional[Calibration] = None,
     settings = settings or load_settings()
     ev = items_of(eval_dir, EVAL_SCENES, FOGS)
     ca = items_of(cal_dir, CALIBRATION_SCENES, FOGS)
-    out = {"rows": [], "calibrations": {}, "rmse": {"reference": {}, "geometric": {}},
+    out = {"rows": [], "calibrations": {}, "rmse": {"reference": {}, "geometric": {},
+                                                     "object": {}},
            "coverage": {}, "confidence": {}, "per_scene": {}}
+    objects = {name: capture_object_mask(cap) for name, cap, _, _ in ev}
     for row in rows:
         t0 = time.perf_counter()
         rc = calibrate_row(row, ca, calib, settings)
         if rc is not None:
             out["calibrations"][row.name] = rc.to_dict()
-        per = {"reference": {}, "geometric": {}}
+        per = {"reference": {}, "geometric": {}, "object": {}}
         cov, conf = {}, {}
         for name, cap, ref, fog in ev:
             depth, c = run_row(row, rc, cap, calib, settings)
@@ -202,13 +205,15 @@ def run_ablation(eval_dir, cal_dir, calib: Optional[Calibration] = None,
             cov.setdefault(fog, []).append(k)
             g, _ = _rmse_cm(depth, cap.depth_gt, mask)
             per["geometric"].setdefault(fog, []).append(g)
+            per["object"].setdefault(fog, []).append(_rmse_cm(depth, cap.depth_gt,
+                                                              objects[name])[0])
             out["per_scene"].setdefault(row.name, {})[name] = v
             if c is not None:
                 ok = mask & np.isfinite(ref) & np.isfinite(depth)
                 if np.any(ok):
                     thr = np.median(c[ok])
                     conf.setdefault(fog, []).append(_rmse_cm(depth, ref, ok & (c >= thr))[0])
-        for gt in ("reference", "geometric"):
+        for gt in ("reference", "geometric", "object"):
             out["rmse"][gt][row.name] = {f: float(np.mean(v)) for f, v in per[gt].items()}
         out["coverage"][row.name] = {f: float(np.mean(v)) for f, v in cov.items()}
         out["confidence"][row.name] = {f: float(np.mean(v)) for f, v in conf.items()}
@@ -243,6 +248,9 @@ def markdown(result: dict, command: str, timings: Optional[str] = None) -> str:
              _table(result["rmse"]["reference"], rows, ratio_to="cross"), "",
              "RMSE [cm] against the geometric depth (the chamber's own multipath included):", "",
              _table(result["rmse"]["geometric"], rows, ratio_to="cross"), "",
+             "RMSE [cm] on the scenes' object pixels against the geometric depth "
+             "(politof_node.object_pixels: not the chamber's walls):", "",
+             _table(result["rmse"].get("object", {}), rows, ratio_to="cross"), "",
              "RMSE [cm] over the more confident half of each capture's pixels "
              "(what the confidence image is worth):", "",
              _table({k: v for k, v in result["confidence"].items()},

@@ -23,15 +23,14 @@ import numpy as np
 
 from ..capture import load_capture
 from ..config import load_calibration, load_settings
-from ..evaluate import FOG_ORDER
+from ..evaluate import FOG_ORDER, SCORE_REGIONS, score_mask
 from ..methods import available_methods, get_method, make_context
-from ..regions import region_mask
 
 
-def _region(shape, region: str):
+def _region(cap, region: str):
     """The scoring region of ``politof evaluate`` (the seed paper's centre crop by default)."""
-    m = region_mask(shape, region)
-    return np.ones(shape, bool) if m is None else np.asarray(m, bool)
+    m = score_mask(cap, region)
+    return np.ones(cap.shape, bool) if m is None else np.asarray(m, bool)
 
 
 def paired_rows(cap, name: str, methods: Sequence[str], reference: str, calib, settings,
@@ -40,7 +39,7 @@ def paired_rows(cap, name: str, methods: Sequence[str], reference: str, calib, s
     the same region as ``politof evaluate``."""
     ctx = make_context(cap, calib, settings)
     gt = np.asarray(cap.depth_gt, np.float64)
-    have = np.isfinite(gt) & (gt > 0) & _region(cap.shape, region)
+    have = np.isfinite(gt) & (gt > 0) & _region(cap, region)
     ref = np.asarray(get_method(reference)(ctx).depth, np.float64)
     rows = []
     for m in methods:
@@ -94,9 +93,9 @@ def main(argv: Optional[List[str]] = None) -> int:
     ap.add_argument("--reference", default="polarimetric")
     ap.add_argument("--methods", type=lambda s: s.split(","), default=None,
                     help="comma list (default: every registered method)")
-    ap.add_argument("--region", choices=["paper", "full"], default="paper",
-                    help="score on the seed paper's centre crop (default) or the full frame, "
-                         "as politof evaluate --region")
+    ap.add_argument("--region", choices=list(SCORE_REGIONS), default="paper",
+                    help="score on the seed paper's centre crop (default), the full frame or the "
+                         "object pixels, as politof evaluate --region")
     ap.add_argument("--config", default=None)
     ap.add_argument("--settings", default=None)
     a = ap.parse_args(argv)

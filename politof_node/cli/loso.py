@@ -1,0 +1,276 @@
+"""Leave-one-scene-out benchmark of the glow removal on the realistic simulator (issue 15).
+
+    python -m politof_node.cli.loso [--out out/loso] [--scenes 0-9] [--size 160x120]
+                                    [--photons 200000] [--fit-psf]
+
+Captures of :mod:`politof_node.sim.realistic` (noisy, one frame per polarizer angle, 80 MHz),
+every scene at none / thin / medium / thick, with the Monte Carlo's component tallies
+(:func:`~politof_node.sim.realistic.cross_components`), are simulated once into ``--out``
+(kept: a second run reads them). Then, for each scene in turn (the held-out one):
+
+1. ``robust`` is calibrated by the documented protocol, the public
+   :func:`politof_node.calibration.robust.calibrate_robust` (what ``politof calibrate robust``
+   runs), on the foggy captures of the *other* scenes, with their geometric depth as the
+   reference;
+2. the glow PSF is fitted to the Monte Carlo's glow of the other scenes
+   (:func:`politof_node.glowfit.fit_glow_psf`: physics, not depth errors), and ``robust`` with
+   that PSF (``robust-glow``) is calibrated as in 1;
+3. the held-out scene's four captures are scored: RMSE [cm] on its object pixels
+   (:func:`politof_node.object_pixels.object_mask`) against the geometric depth, for ``cross``,
+   ``polarimetric`` (uncalibrated: the shipped calibration), ``robust`` and ``robust-glow``.
+
+It prints the RMSE per capture, the means per density with their ratio to cross, the issue's
+targets (thick <= 1/3 of cross; thin and medium below cross; never worse than cross on any
+capture, 2 % tolerance) and whether each holds, and the shares of the cross-frame light on
+object pixels per density (direct / backscatter / glow / forward / interreflection, means over
+scenes). ``--fit-psf`` fits the PSF on all the scenes given and prints it (how
+:data:`politof_node.estimator.glow.MONTE_CARLO_PSF` was made, on scenes 6-9), then stops.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Dict, List, Sequence
+
+import numpy as np
+
+FOGS = ("none", "thin", "medium", "thick")
+METHODS = ("cross", "polarimetric", "robust", "robust-glow")
+FMOD_HZ = 80e6
+#: "never worse than cross": within this factor of cross's RMSE
+TOLERANCE = 1.02
+
+
+@dataclass
+class Item:
+    """One capture with its tallies: ``surface``, ``glow`` cross-frame phasors (H, W)
+    complex, ``path`` the true round-trip path [m], ``mask`` the scene's object pixels,
+    ``shares`` {component: share of the cross-frame light on them}."""
+
+    scene: int
+    fog: str
+    capture: object
+    surface: np.ndarray
+    glow: np.ndarray
+    path: np.ndarray
+    mask: np.ndarray
+    shares: Dict[str, float]
+
+    @property
+    def name(self) -> str:
+        return f"scene{self.scene:02d}_{self.fog}"
+
+
+def _simulate(out: Path, scene: int, width: int, height: int, photons: int,
+              seed: int) -> Dict[str, Item]:
+    """The scene's four captures and tallies, simulated into ``out`` or read from there."""
+    from ..capture import load_capture, save_capture
+    from ..object_pixels import object_mask
+    from ..sim.realistic import SHARES, RealisticWorld, cross_components
+    items = {}
+    mask = None
+    for i, fog in enumerate(FOGS):
+        stem = out / f"scene{scene:02d}_{fog}"
+        cap_p, tal_p = stem.with_suffix(".npz"), Path(f"{stem}_tallies.npz")
+        if cap_p.exists() and tal_p.exists():
+            t = np.load(tal_p, allow_pickle=False)
+            items[fog] = Item(scene, fog, load_capture(cap_p), t["surface"], t["glow"],
+                              t["path"], t["mask"], json.loads(str(t["shares"])))
+            mask = t["mask"]
+            continue
+        world = RealisticWorld.from_params(scene=scene, fog=fog, width=width, height=height,
+                                           seed=seed + 1000 * scene + i, photons=photons,
+                                           mc_freqs_hz=(FMOD_HZ,))
+        if fog == "none":
+            mask = object_mask(world, FMOD_HZ)
+        cap = world.capture(angles_deg=(90.0, 0.0), fmod_hz=FMOD_HZ)
+        parts = cross_components(world.expected_phasors(FMOD_HZ))
+        surface = parts["direct"][1] + parts["forward"][1] + parts["interreflection"][1]
+        total = sum(float(np.sum(parts[k][0][mask])) for k in SHARES)
+        shares = {k: float(np.sum(parts[k][0][mask])) / total for k in SHARES}
+        save_capture(cap_p, cap)
+        np.savez_compressed(tal_p, surface=surface.astype(np.complex64),
+                            glow=parts["glow"][1].astype(np.complex64),
+                            path=world.path_gt, mask=mask, shares=json.dumps(shares))
+        items[fog] = Item(scene, fog, cap, surface.astype(np.complex64),
+                          parts["glow"][1].astype(np.complex64), world.path_gt, mask, shares)
+    return items
+
+
+def fit_psf(items: Sequence[Item], calib, settings, rs):
+    """The glow PSF fitted to the tallies of foggy ``items``, with each capture's optical depth
+    from its own robust state (options ``rs``, fog test off). Returns (psf, unexplained)."""
+    from ..estimator import estimate_state_robust
+    from ..glowfit import GlowSample, fit_glow_psf
+    from ..methods import make_context
+    from ..units import phase_rad_from_path_m
+    samples = []
+    for it in items:
+        ctx = make_context(it.capture, calib, settings)
+        st = estimate_state_robust(ctx.pair.parallel, ctx.pair.cross, ctx.geometry, calib,
+                                   settings, rs.with_(fog_test=False))
+        if not st.valid:
+            continue
+        phi_t = phase_rad_from_path_m(np.asarray(it.path, np.float64), FMOD_HZ)
+        tau = np.where(np.isfinite(phi_t), st.sigma * (phi_t - ctx.geometry.phi0), 0.0)
+        samples.append(GlowSample(surface=it.surface.astype(np.complex128),
+                                  glow=it.glow.astype(np.complex128),
+                                  tau=np.maximum(tau, 0.0)))
+    return fit_glow_psf(samples)
+
+
+def _calibrated(items: Sequence[Item], calib, settings, rs, log):
+    """(calibration, robust options) from the documented protocol on ``items`` (foggy
+    captures, geometric depth as reference); the shipped calibration when the procedure
+    doubts its fit (it writes nothing then)."""
+    from ..calibration.robust import calibrate_robust
+    from ..estimator import robust_settings_for
+    res = calibrate_robust([(it.name, it.capture, it.capture.depth_gt) for it in items],
+                           calib, settings, rs=rs)
+    if res.doubts:
+        log(f"  calibration doubted ({'; '.join(res.doubts)}): the shipped one is used")
+        return calib, robust_settings_for(calib)
+    cal = res.apply(calib)
+    return cal, robust_settings_for(cal)
+
+
+def _rmse_cm(depth, it: Item) -> float:
+    gt = it.capture.depth_gt
+    ok = it.mask & np.isfinite(depth) & np.isfinite(gt)
+    e = depth[ok] - gt[ok]
+    return float(np.sqrt(np.mean(e * e)) * 100) if e.size else float("nan")
+
+
+def run_fold(held: int, data: Dict[int, Dict[str, Item]], calib, settings, log=print):
+    """Scores of the held-out scene's captures: {fog: {method: RMSE cm}} and the fold's
+    constants."""
+    from ..estimator import robust_settings_for
+    from ..methods import get_method, make_context
+    from ..methods.robust import run_robust
+    others = [it for s, per in data.items() if s != held for f, it in per.items()
+              if f != "none"]
+    base = robust_settings_for(calib)
+    cal_r, rs_r = _calibrated(others, calib, settings, base, log)
+    psf, unexplained = fit_psf(others, calib, settings, base)
+    cal_g, rs_g = _calibrated(others, calib, settings, base.with_(glow=psf), log)
+    rs_g = rs_g.with_(glow=psf)
+    scores = {}
+    for fog, it in data[held].items():
+        ctx = make_context(it.capture, calib, settings)
+        row = {"cross": _rmse_cm(get_method("cross")(ctx).depth, it),
+               "polarimetric": _rmse_cm(get_method("polarimetric")(ctx).depth, it),
+               "robust": _rmse_cm(run_robust(make_context(it.capture, cal_r, settings),
+                                             rs_r).depth, it),
+               "robust-glow": _rmse_cm(run_robust(make_context(it.capture, cal_g, settings),
+                                                  rs_g).depth, it)}
+        scores[fog] = row
+    consts = {"robust": {"alpha": cal_r.alpha, "k0_in_fog": cal_r.k0_in_fog,
+                         "delay": list(cal_r.forward_delay_coeffs_m)},
+              "robust-glow": {"alpha": cal_g.alpha, "k0_in_fog": cal_g.k0_in_fog,
+                              "delay": list(cal_g.forward_delay_coeffs_m),
+                              "psf": {"coeffs": list(psf.coeffs), "tau_max": psf.tau_max,
+                                      "radius_px_vga": psf.radius_px_vga,
+                                      "unexplained": unexplained}}}
+    return scores, consts
+
+
+def summarize(scores: Dict[int, Dict[str, Dict[str, float]]]):
+    """({fog: {method: mean RMSE}}, [(target, holds, detail)])."""
+    mean = {f: {m: float(np.mean([scores[s][f][m] for s in scores])) for m in METHODS}
+            for f in FOGS}
+    checks = []
+    for m in ("robust", "robust-glow"):
+        r = mean["thick"][m] / mean["thick"]["cross"]
+        checks.append((f"{m}: thick <= 1/3 of cross", r <= 1 / 3, f"{r:.2f}"))
+        for f in ("thin", "medium"):
+            r = mean[f][m] / mean[f]["cross"]
+            checks.append((f"{m}: {f} below cross", r < 1, f"{r:.2f}"))
+        worse = [f"scene{s:02d}_{f} {scores[s][f][m] / scores[s][f]['cross']:.3f}"
+                 for s in scores for f in FOGS
+                 if not scores[s][f][m] <= TOLERANCE * scores[s][f]["cross"]]
+        checks.append((f"{m}: never worse than cross (2 %)", not worse,
+                       ", ".join(worse) if worse else "every capture"))
+    return mean, checks
+
+
+def _scenes(text: str) -> List[int]:
+    if "-" in text:
+        a, b = text.split("-")
+        return list(range(int(a), int(b) + 1))
+    return [int(v) for v in text.split(",")]
+
+
+def main(argv=None) -> int:
+    from ..config import load_calibration, load_settings
+    from ..estimator import robust_settings_for
+    from .args import size_wxh
+    ap = argparse.ArgumentParser(prog="politof loso", description=__doc__.splitlines()[0])
+    ap.add_argument("--out", default="out/loso", help="captures and results directory")
+    ap.add_argument("--scenes", default="0-9", help="e.g. 0-9 or 0,2,5")
+    ap.add_argument("--size", type=size_wxh, default=(160, 120))
+    ap.add_argument("--photons", type=int, default=200_000)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--fit-psf", action="store_true",
+                    help="fit the glow PSF on every scene given, print it and stop")
+    a = ap.parse_args(argv)
+    out = Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
+    calib, settings = load_calibration(), load_settings()
+    scenes = _scenes(a.scenes)
+    data = {}
+    for s in scenes:
+        data[s] = _simulate(out, s, a.size[0], a.size[1], a.photons, a.seed)
+        print(f"scene {s}: captures ready", flush=True)
+    if a.fit_psf:
+        items = [it for per in data.values() for f, it in per.items() if f != "none"]
+        psf, unexplained = fit_psf(items, calib, settings, robust_settings_for(calib))
+        print(f"glow PSF on scenes {a.scenes}: coeffs {[round(c, 4) for c in psf.coeffs]}, "
+              f"tau_max {psf.tau_max:.3f}, radius {psf.radius_px_vga:g} px at VGA; "
+              f"{100 * unexplained:.1f} % of the glow power unexplained")
+        return 0
+    scores, consts = {}, {}
+    for s in scenes:
+        scores[s], consts[s] = run_fold(s, data, calib, settings)
+        print(f"fold {s}: " + "; ".join(
+            f"{f} " + " ".join(f"{scores[s][f][m]:.2f}" for m in METHODS) for f in FOGS),
+            flush=True)
+    mean, checks = summarize(scores)
+    print("\nRMSE [cm] on object pixels against the geometric depth, leave one scene out")
+    print("| capture | " + " | ".join(METHODS) + " | robust-glow / cross |")
+    print("|---|" + "---|" * (len(METHODS) + 1))
+    for s in scenes:
+        for f in FOGS:
+            r = scores[s][f]
+            print(f"| scene{s:02d}_{f} | " + " | ".join(f"{r[m]:.2f}" for m in METHODS)
+                  + f" | {r['robust-glow'] / r['cross']:.2f} |")
+    print("\nMean over scenes")
+    print("| density | " + " | ".join(METHODS) + " | robust / cross | robust-glow / cross |")
+    print("|---|" + "---|" * (len(METHODS) + 2))
+    for f in FOGS:
+        r = mean[f]
+        print(f"| {f} | " + " | ".join(f"{r[m]:.2f}" for m in METHODS)
+              + f" | {r['robust'] / r['cross']:.2f} | {r['robust-glow'] / r['cross']:.2f} |")
+    print("\nTargets")
+    for what, ok, detail in checks:
+        print(f"- {what}: {'yes' if ok else 'NO'} ({detail})")
+    from ..sim.realistic import SHARES
+    print("\nShares of the cross-frame light on object pixels (Monte Carlo, mean over scenes)")
+    print("| density | " + " | ".join(SHARES) + " |")
+    print("|---|" + "---|" * len(SHARES))
+    for f in FOGS:
+        print(f"| {f} | " + " | ".join(
+            f"{np.mean([data[s][f].shares[k] for s in scenes]):.3f}" for k in SHARES) + " |")
+    (out / "loso.json").write_text(json.dumps(
+        {"scores": {str(s): v for s, v in scores.items()}, "mean": mean,
+         "constants": {str(s): v for s, v in consts.items()},
+         "checks": [list(c) for c in checks],
+         "shares": {f: {k: float(np.mean([data[s][f].shares[k] for s in scenes]))
+                        for k in SHARES} for f in FOGS}}, indent=1, default=float))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
