@@ -6,7 +6,8 @@
 Captures of :mod:`politof_node.sim.realistic` (noisy, one frame per polarizer angle, 80 MHz),
 every scene at none / thin / medium / thick, with the Monte Carlo's component tallies
 (:func:`~politof_node.sim.realistic.cross_components`), are simulated once into ``--out``
-(kept: a second run reads them). Then, for each scene in turn (the held-out one):
+(kept: a second run reads them). Then, for each scene with object pixels in turn (the held-out one; the empty chamber only
+calibrates):
 
 1. ``robust`` is calibrated by the documented protocol, the public
    :func:`politof_node.calibration.robust.calibrate_robust` (what ``politof calibrate robust``
@@ -90,7 +91,8 @@ def _simulate(out: Path, scene: int, width: int, height: int, photons: int,
         parts = cross_components(world.expected_phasors(FMOD_HZ))
         surface = parts["direct"][1] + parts["forward"][1] + parts["interreflection"][1]
         total = sum(float(np.sum(parts[k][0][mask])) for k in SHARES)
-        shares = {k: float(np.sum(parts[k][0][mask])) / total for k in SHARES}
+        shares = {k: (float(np.sum(parts[k][0][mask])) / total if total > 0 else float("nan"))
+                  for k in SHARES}
         save_capture(cap_p, cap)
         np.savez_compressed(tal_p, surface=surface.astype(np.complex64),
                             glow=parts["glow"][1].astype(np.complex64),
@@ -231,8 +233,11 @@ def main(argv=None) -> int:
               f"tau_max {psf.tau_max:.3f}, radius {psf.radius_px_vga:g} px at VGA; "
               f"{100 * unexplained:.1f} % of the glow power unexplained")
         return 0
+    scored = [s for s in scenes if np.any(data[s]["none"].mask)]
+    for s in sorted(set(scenes) - set(scored)):
+        print(f"scene {s}: no object pixels (calibration only)")
     scores, consts = {}, {}
-    for s in scenes:
+    for s in scored:
         scores[s], consts[s] = run_fold(s, data, calib, settings)
         print(f"fold {s}: " + "; ".join(
             f"{f} " + " ".join(f"{scores[s][f][m]:.2f}" for m in METHODS) for f in FOGS),
@@ -241,7 +246,7 @@ def main(argv=None) -> int:
     print("\nRMSE [cm] on object pixels against the geometric depth, leave one scene out")
     print("| capture | " + " | ".join(METHODS) + " | robust-glow / cross |")
     print("|---|" + "---|" * (len(METHODS) + 1))
-    for s in scenes:
+    for s in scored:
         for f in FOGS:
             r = scores[s][f]
             print(f"| scene{s:02d}_{f} | " + " | ".join(f"{r[m]:.2f}" for m in METHODS)
@@ -262,12 +267,12 @@ def main(argv=None) -> int:
     print("|---|" + "---|" * len(SHARES))
     for f in FOGS:
         print(f"| {f} | " + " | ".join(
-            f"{np.mean([data[s][f].shares[k] for s in scenes]):.3f}" for k in SHARES) + " |")
+            f"{np.mean([data[s][f].shares[k] for s in scored]):.3f}" for k in SHARES) + " |")
     (out / "loso.json").write_text(json.dumps(
         {"scores": {str(s): v for s, v in scores.items()}, "mean": mean,
          "constants": {str(s): v for s, v in consts.items()},
          "checks": [list(c) for c in checks],
-         "shares": {f: {k: float(np.mean([data[s][f].shares[k] for s in scenes]))
+         "shares": {f: {k: float(np.mean([data[s][f].shares[k] for s in scored]))
                         for k in SHARES} for f in FOGS}}, indent=1, default=float))
     return 0
 

@@ -144,5 +144,6 @@ class GlowRemoval:
 
 
 #: the PSF fitted to the Monte Carlo's glow of the calibration scenes 6-9 in thin, medium and
-#: thick fog (``python -m politof_node.cli.loso --fit-psf``, docs/REALISTIC_FOG.md section 8)
-MONTE_CARLO_PSF = GlowPSF(coeffs=(0.7, 0.15), tau_max=2.5, radius_px_vga=10.0)
+#: thick fog at 160x120, 200k photons (``python -m politof_node.cli.loso --scenes 6-9
+#: --fit-psf``: 34.5 % of the glow power unexplained; docs/REALISTIC_FOG.md section 8)
+MONTE_CARLO_PSF = GlowPSF(coeffs=(0.3683, 0.4598), tau_max=1.456, radius_px_vga=45.3)

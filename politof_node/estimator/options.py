@@ -5,13 +5,15 @@ plain one of :mod:`politof_node.estimator` (the paper-faithful mode stays in ``S
 ``paper_settings()``). The options:
 
 - ``fog_test``: a fog-presence test on the parallel/cross pair. Backscatter of the polarized
-  source arrives *before* the target light; the polarization difference ``z_d = z_p - z_x`` of
-  a fog-free scene is only the target's residual polarization and has the target's phase.
-  The test asks whether ``z_d`` is significantly earlier than the cross phasor:
-  ``e = 1 - D_d/D_x`` (D the phase excess over the fog start phi0) per pixel, with its
-  standard deviation from tap noise; the signal-weighted mean of e, over pixels whose z_d is
-  measurable, must exceed ``fog_test_min_earliness`` by ``fog_test_z`` standard errors. If not,
-  the state is not valid and the cross-polarized depth comes out unchanged.
+  source arrives *before* the target light, from the fog start on; the polarization
+  difference ``z_d = z_p - z_x`` of a fog-free scene is only the target's residual
+  polarization (the target's phase) and tap noise (any phase). The test splits z_d per pixel
+  along the fog-start phase phi0 and the cross phase, ``z_d = a exp(1j phi0) + b exp(1j
+  phi_x)``, and sums over the pixels whose cross phasor is measurable: fog when
+  ``sum(a + b)`` is significant and the earliness ``e = sum(a) / sum(a + b)`` exceeds
+  ``fog_test_min_earliness``, both by ``fog_test_z`` standard errors from the pixels' own
+  scatter (:func:`~.sigma.fog_presence`). If not, the state is not valid and the
+  cross-polarized depth comes out unchanged. The ``polarimetric`` method runs the same test.
 - ``weighted_sigma``: the global sigma is the median of the per-pixel values weighted by their
   inverse phase variance ``|z_d|^2 / var(z_d)`` (not the plain median, which counts a pixel
   whose z_d is near the noise floor as much as one with a clean signal).
@@ -65,12 +67,13 @@ class RobustSettings:
     :mod:`politof_node.calibration.robust_fit`)."""
 
     fog_test: bool = True
-    #: the mean earliness must exceed this (0: the polarization difference has the target's
+    #: the earliness must exceed this (0: the polarization difference has the target's
     #: phase; 1: it arrives at the fog start)
     fog_test_min_earliness: float = 0.2
-    #: ... by this many standard errors
+    #: ... by this many standard errors (and its total must be this many above zero)
     fog_test_z: float = 5.0
-    #: a pixel takes part in the test when |z_d| exceeds this many noise standard deviations
+    #: a pixel takes part in the test when its cross phasor exceeds this many noise standard
+    #: deviations
     fog_test_snr: float = 3.0
     weighted_sigma: bool = True
     truncate_sigma: bool = True

@@ -7,7 +7,8 @@ context's calibration: the :class:`~politof_node.estimator.RobustSettings` defau
 ``forward_delay_coeffs_m``, ``forward_delay_tau_max``, i.e. the file given to ``politof
 evaluate/process --config``), then the options given to :func:`~.registry.get_method` (a
 mapping of RobustSettings fields). Each ``robust-*`` variant changes one option, for
-ablations (``robust-no-delay`` goes without the delay table whatever the calibration holds).
+ablations (``robust-no-delay`` goes without the delay table whatever the calibration holds;
+``robust-glow`` adds the glow removal with the Monte Carlo's PSF).
 Options are passed, never process-wide: two methods built with different options do not
 affect each other.
 """
@@ -17,6 +18,7 @@ from typing import Dict, Optional
 
 from ..config import Calibration
 from ..estimator import RobustSettings, robust_settings_for
+from ..estimator.glow import MONTE_CARLO_PSF
 from .builtin import EstimatorMethod
 from .registry import MethodContext, MethodOutput, register_method
 
@@ -31,6 +33,8 @@ VARIANTS: Dict[str, tuple] = {
     "robust-truncation": ("backscatter integrals ending at the estimated target (2 passes)",
                           {"truncate_iterations": 1}),
     "robust-no-delay": ("without the forward-delay correction", {"forward_delay": None}),
+    "robust-glow": ("with the glow removal of the Monte Carlo's PSF (MONTE_CARLO_PSF)",
+                    {"glow": MONTE_CARLO_PSF}),
 }
 
 
