@@ -18,8 +18,8 @@ optical depth :class:`~.corrections.ForwardDelayTable` uses too. ``w(tau) = sum 
 (:func:`politof_node.glowfit.fit_glow_psf`), not to scored captures.
 
 :class:`GlowRemoval` inverts the blur per frame. The glow ``g = K * (w x)`` is smooth (a
-low-pass of the image), so it is solved on a grid subsampled by ``f`` (the kernel's width
-about two cells there) by the damped fixed point ``g <- (1 - l) g + l K * (w (y - g))``
+low-pass of the image), so it is solved on a grid subsampled by ``f`` (a power of two, the
+kernel's width two to four cells there) by the damped fixed point ``g <- (1 - l) g + l K * (w (y - g))``
 (``l = 2 / (2 + max w)``, which converges for any w >= 0: the operator ``g -> K*(w g)`` has
 its spectrum in [0, max w]), w taken at each step from the phase of the current estimate
 ``y - g``, then ``x = y - g`` at full resolution. A phasor deconvolution
@@ -98,7 +98,8 @@ class GlowRemoval:
         H, W = shape
         self.shape = (H, W)
         sigma = psf.radius_px_vga * W / 640.0
-        self.factor = max(1, int(sigma // 2))
+        # a power of two: area resizes by integer factors take OpenCV's fast path
+        self.factor = 1 << max(0, int(np.floor(np.log2(max(sigma / 2.0, 1.0)))))
         self.small = (max(1, -(-W // self.factor)), max(1, -(-H // self.factor)))
         self.sigma_small = sigma / self.factor
         self.iterations = int(iterations)
@@ -121,7 +122,8 @@ class GlowRemoval:
         """(x real, x imag): the direct target phasor (new float32 (H, W) arrays), or ``yr``,
         ``yi`` themselves when the glow weight is zero everywhere. The weights follow the
         current estimate of the direct phasor (its phase is the surface's, the measured one
-        is pulled towards the neighbours')."""
+        is pulled towards the neighbours'); the glow removed from a pixel is at most
+        :data:`MAX_GLOW_SHARE` of its phasor."""
         if not (self.psf.active and np.isfinite(sigma) and sigma > 0 and self._wmax > 0):
             return yr, yi
         area = cv2.INTER_AREA
@@ -138,9 +140,27 @@ class GlowRemoval:
             gi = keep * gi + lam * blur(w * xi_s, self.sigma_small)
         H, W = self.shape
         lin = cv2.INTER_LINEAR
-        xr = yr - cv2.resize(gr, (W, H), interpolation=lin)
-        xi = yi - cv2.resize(gi, (W, H), interpolation=lin)
-        return xr, xi
+        gr = cv2.resize(gr, (W, H), interpolation=lin)
+        gi = cv2.resize(gi, (W, H), interpolation=lin)
+        self._limit(yr, yi, gr, gi)
+        return yr - gr, yi - gi
+
+    def _limit(self, yr, yi, gr, gi) -> None:
+        """Scales the glow down in place where it exceeds :data:`MAX_GLOW_SHARE` of the
+        measured phasor: a dim pixel beside bright ones, where the smooth glow estimate is
+        larger than the pixel's light, keeps its phase instead of flipping."""
+        g = cv2.magnitude(gr, gi)
+        scale = cv2.magnitude(yr, yi)
+        scale *= np.float32(MAX_GLOW_SHARE)
+        g += np.float32(1e-12)
+        scale /= g                                       # unmasked: masked ops cost ms
+        np.minimum(scale, np.float32(1), out=scale)
+        gr *= scale
+        gi *= scale
+
+
+#: the glow removed from a pixel is at most this share of its measured phasor
+MAX_GLOW_SHARE = 0.75
 
 
 #: the PSF fitted to the Monte Carlo's glow of the calibration scenes 6-9 in thin, medium and
