@@ -193,3 +193,33 @@ def test_the_fit_recovers_a_known_psf():
     assert psf.radius_px_vga == true.radius_px_vga
     assert np.allclose(psf.coeffs, true.coeffs, atol=0.01)
     assert unexplained < 1e-3
+
+
+def test_leave_one_scene_out_benchmark_runs_and_keeps_clear_air_at_cross(tmp_path, capsys,
+                                                                        monkeypatch):
+    """The benchmark end to end on two tiny scenes: it calibrates through the public
+    calibrate_robust on the other scene only, prints the targets, and every fog-free capture
+    scores exactly cross's RMSE for every method."""
+    import json
+    from politof_node.calibration import robust as robust_cal
+    from politof_node.cli import loso
+    seen = []
+    real = robust_cal.calibrate_robust
+
+    def spy(items, *a, **kw):
+        seen.append(sorted({name.split("_")[0] for name, _, _ in items}))
+        return real(items, *a, **kw)
+    monkeypatch.setattr(robust_cal, "calibrate_robust", spy)
+    assert loso.main(["--out", str(tmp_path), "--scenes", "0,1", "--size", "48x36",
+                      "--photons", "5000"]) == 0
+    text = capsys.readouterr().out
+    assert "Targets" in text and "Shares of the cross-frame light" in text
+    out = json.loads((tmp_path / "loso.json").read_text())
+    for s in ("0", "1"):
+        none = out["scores"][s]["none"]
+        assert none["robust"] == none["cross"] == none["polarimetric"] == none["robust-glow"]
+    # fold 0 calibrates on scene 1 only and fold 1 on scene 0 only, each twice (robust, glow)
+    assert seen == [["scene01"]] * 2 + [["scene00"]] * 2
+    sh = out["shares"]
+    assert sh["none"]["glow"] == 0 and sh["thick"]["glow"] > sh["thin"]["glow"] > 0
+    assert sum(sh["thick"].values()) == pytest.approx(1.0)
