@@ -127,11 +127,16 @@ def fit_psf(items: Sequence[Item], calib, settings, rs):
 def _calibrated(items: Sequence[Item], calib, settings, rs, log):
     """(calibration, robust options) from the documented protocol on ``items`` (foggy
     captures, geometric depth as reference); the shipped calibration when the procedure
-    doubts its fit (it writes nothing then)."""
+    refuses or doubts its fit (it writes nothing then)."""
+    from ..calibration.common import CalibrationError
     from ..calibration.robust import calibrate_robust
     from ..estimator import robust_settings_for
-    res = calibrate_robust([(it.name, it.capture, it.capture.depth_gt) for it in items],
-                           calib, settings, rs=rs)
+    try:
+        res = calibrate_robust([(it.name, it.capture, it.capture.depth_gt) for it in items],
+                               calib, settings, rs=rs)
+    except CalibrationError as e:
+        log(f"  calibration refused ({e}): the shipped one is used")
+        return calib, robust_settings_for(calib)
     if res.doubts:
         log(f"  calibration doubted ({'; '.join(res.doubts)}): the shipped one is used")
         return calib, robust_settings_for(calib)
