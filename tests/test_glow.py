@@ -174,6 +174,10 @@ def test_object_pixels_are_the_objects_with_signal(thick_world):
     # a capture's object pixels are its scene's without fog, whatever its fog
     cap = thick_world.capture(angles_deg=(90.0, 0.0), fmod_hz=80e6)
     assert np.array_equal(capture_object_mask(cap), m)
+    from politof_node.evaluate import evaluate_capture
+    rows, _ = evaluate_capture(cap, "c", ["cross"], Calibration(), Settings(), region="object")
+    have = m & np.isfinite(get_method("cross")(make_context(cap, Calibration(), Settings())).depth)
+    assert rows[0].n_pixels == np.count_nonzero(have) > 0
     bad = dataclasses.replace(cap, meta={k: v for k, v in cap.meta.items() if k != "scene"})
     with pytest.raises(ValueError, match="scene"):
         capture_object_mask(bad)
@@ -223,3 +227,22 @@ def test_leave_one_scene_out_benchmark_runs_and_keeps_clear_air_at_cross(tmp_pat
     sh = out["shares"]
     assert sh["none"]["glow"] == 0 and sh["thick"]["glow"] > sh["thin"]["glow"] > 0
     assert sum(sh["thick"].values()) == pytest.approx(1.0)
+
+
+def test_ablation_scores_object_pixels(tmp_path, monkeypatch):
+    """The ablation's third table: object pixels against the geometric depth (the fog-free
+    capture: robust equals cross there)."""
+    from politof_node.cli import ablation
+    from politof_node.sim.realistic import write_realistic_set
+    monkeypatch.setattr(ablation, "EVAL_SCENES", (0,))
+    monkeypatch.setattr(ablation, "CALIBRATION_SCENES", (6,))
+    monkeypatch.setattr(ablation, "FOGS", ("none", "thick"))
+    kw = dict(fogs=("none", "thick"), width=40, height=30, photons=4000)
+    write_realistic_set(tmp_path / "eval", scenes=(0,), **kw)
+    write_realistic_set(tmp_path / "cal", scenes=(6,), **kw)
+    rows = [r for r in ablation.ROWS if r.name in ("cross", "robust")]
+    res = ablation.run_ablation(tmp_path / "eval", tmp_path / "cal", rows=rows, log=None)
+    obj = res["rmse"]["object"]
+    assert obj["robust"]["none"] == obj["cross"]["none"] and np.isfinite(obj["cross"]["thick"])
+    assert obj["cross"]["thick"] != res["rmse"]["geometric"]["cross"]["thick"]
+    assert "object pixels against the geometric depth" in ablation.markdown(res, "politof ablation")
