@@ -1,7 +1,7 @@
 """Leave-one-scene-out benchmark of the glow removal on the realistic simulator (issue 15).
 
     python -m politof_node.cli.loso [--out out/loso] [--scenes 0-9] [--size 160x120]
-                                    [--photons 200000] [--fit-psf]
+                                    [--photons 200000] [--fit-psf] [--split]
 
 Captures of :mod:`politof_node.sim.realistic` (noisy, one frame per polarizer angle, 80 MHz),
 every scene at none / thin / medium / thick, with the Monte Carlo's component tallies
@@ -24,7 +24,9 @@ It prints the RMSE per capture, the means per density with their ratio to cross,
 targets (thick <= 1/3 of cross; thin and medium below cross; never worse than cross on any
 capture, 2 % tolerance) and whether each holds, and the shares of the cross-frame light on
 object pixels per density (direct / backscatter / glow / forward / interreflection, means over
-scenes). ``--fit-psf`` fits the PSF on all the scenes given and prints it (how
+scenes). ``--split`` renders every foggy capture again without sensor noise, and without
+noise and without the glow effect (same Monte Carlo seed), and scores the folds' calibrated
+``robust`` and ``robust-glow`` on them: what noise and glow add. ``--fit-psf`` fits the PSF on all the scenes given and prints it (how
 :data:`politof_node.estimator.glow.MONTE_CARLO_PSF` was made, on scenes 6-9), then stops.
 """
 from __future__ import annotations
@@ -181,7 +183,36 @@ def run_fold(held: int, data: Dict[int, Dict[str, Item]], calib, settings, log=p
                               "psf": {"coeffs": list(psf.coeffs), "tau_max": psf.tau_max,
                                       "radius_px_vga": psf.radius_px_vga,
                                       "unexplained": unexplained}}}
+    consts["calibrations"] = {"robust": (cal_r, rs_r), "robust-glow": (cal_g, rs_g)}
     return scores, consts
+
+
+def error_split(held: int, fog: str, mask, fold, settings, width: int, height: int,
+                photons: int, seed: int) -> Dict[str, Dict[str, float]]:
+    """{method: {'noisy', 'noise-free', 'noise-free, no glow'}} RMSE [cm] of the fold's
+    calibrated ``robust`` and ``robust-glow`` on the held-out capture rendered again without
+    sensor noise, and without sensor noise and without the glow effect (the same Monte Carlo
+    seed): what noise and glow add to the error."""
+    from ..methods import make_context
+    from ..methods.robust import run_robust
+    from ..sim.realistic import EFFECTS, RealisticWorld
+    i = FOGS.index(fog)
+    caps = {}
+    for label, eff in (("noise-free", EFFECTS), ("noise-free, no glow", EFFECTS - {"glow"})):
+        w = RealisticWorld.from_params(scene=held, fog=fog, width=width, height=height,
+                                       seed=seed + 1000 * held + i, photons=photons,
+                                       noise=False, effects=eff, mc_freqs_hz=(FMOD_HZ,))
+        caps[label] = w.capture(angles_deg=(90.0, 0.0), fmod_hz=FMOD_HZ)
+    out = {}
+    for m, (cal, rs) in fold["calibrations"].items():
+        row = {}
+        for label, cap in caps.items():
+            d = run_robust(make_context(cap, cal, settings), rs).depth
+            ok = mask & np.isfinite(d) & np.isfinite(cap.depth_gt)
+            e = d[ok] - cap.depth_gt[ok]
+            row[label] = float(np.sqrt(np.mean(e * e)) * 100) if e.size else float("nan")
+        out[m] = row
+    return out
 
 
 def summarize(scores: Dict[int, Dict[str, Dict[str, float]]]):
@@ -222,6 +253,9 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--fit-psf", action="store_true",
                     help="fit the glow PSF on every scene given, print it and stop")
+    ap.add_argument("--split", action="store_true",
+                    help="also render every foggy capture without sensor noise, and without "
+                         "noise and glow, and score the calibrated methods on them")
     a = ap.parse_args(argv)
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -247,6 +281,15 @@ def main(argv=None) -> int:
         print(f"fold {s}: " + "; ".join(
             f"{f} " + " ".join(f"{scores[s][f][m]:.2f}" for m in METHODS) for f in FOGS),
             flush=True)
+    split = {}
+    if a.split:
+        for s in scored:
+            for f in FOGS[1:]:
+                split.setdefault(f, []).append(error_split(
+                    s, f, data[s][f].mask, consts[s], settings, a.size[0], a.size[1],
+                    a.photons, a.seed))
+    for s in scored:
+        consts[s].pop("calibrations")
     mean, checks = summarize(scores)
     print("\nRMSE [cm] on object pixels against the geometric depth, leave one scene out")
     print("| capture | " + " | ".join(METHODS) + " | robust-glow / cross |")
@@ -273,10 +316,23 @@ def main(argv=None) -> int:
     for f in FOGS:
         print(f"| {f} | " + " | ".join(
             f"{np.mean([data[s][f].shares[k] for s in scored]):.3f}" for k in SHARES) + " |")
+    split_mean = {}
+    if split:
+        print("\nWhat noise and glow add (mean RMSE [cm] over scenes, the same calibrations)")
+        print("| density | method | noisy | noise-free | noise-free, no glow |")
+        print("|---|---|---|---|---|")
+        for f, rows in split.items():
+            for m in ("robust", "robust-glow"):
+                v = {k: float(np.mean([r[m][k] for r in rows]))
+                     for k in ("noise-free", "noise-free, no glow")}
+                v["noisy"] = mean[f][m]
+                split_mean.setdefault(f, {})[m] = v
+                print(f"| {f} | {m} | {v['noisy']:.2f} | {v['noise-free']:.2f} | "
+                      f"{v['noise-free, no glow']:.2f} |")
     (out / "loso.json").write_text(json.dumps(
         {"scores": {str(s): v for s, v in scores.items()}, "mean": mean,
          "constants": {str(s): v for s, v in consts.items()},
-         "checks": [list(c) for c in checks],
+         "checks": [list(c) for c in checks], "split": split_mean,
          "shares": {f: {k: float(np.mean([data[s][f].shares[k] for s in scored]))
                         for k in SHARES} for f in FOGS}}, indent=1, default=float))
     return 0
