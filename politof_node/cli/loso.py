@@ -6,8 +6,8 @@
 Captures of :mod:`politof_node.sim.realistic` (noisy, one frame per polarizer angle, 80 MHz),
 every scene at none / thin / medium / thick, with the Monte Carlo's component tallies
 (:func:`~politof_node.sim.realistic.cross_components`), are simulated once into ``--out``
-(kept: a second run reads them). Then, for each scene with object pixels in turn (the held-out one; the empty chamber only
-calibrates):
+(kept: a second run reads them). Then, for each scene with object pixels in turn (the
+held-out one; the empty chamber only calibrates):
 
 1. ``robust`` is calibrated by the documented protocol, the public
    :func:`politof_node.calibration.robust.calibrate_robust` (what ``politof calibrate robust``
@@ -26,8 +26,9 @@ capture, 2 % tolerance) and whether each holds, and the shares of the cross-fram
 object pixels per density (direct / backscatter / glow / forward / interreflection, means over
 scenes). ``--split`` renders every foggy capture again without sensor noise, and without
 noise and without the glow effect (same Monte Carlo seed), and scores the folds' calibrated
-``robust`` and ``robust-glow`` on them: what noise and glow add. ``--fit-psf`` fits the PSF on all the scenes given and prints it (how
-:data:`politof_node.estimator.glow.MONTE_CARLO_PSF` was made, on scenes 6-9), then stops.
+``robust`` and ``robust-glow`` on them: what noise and glow add. ``--fit-psf`` fits the PSF
+on all the scenes given and prints it (how :data:`politof_node.estimator.glow.MONTE_CARLO_PSF`
+was made, on scenes 6-9), then stops.
 """
 from __future__ import annotations
 

@@ -19,10 +19,11 @@ optical depth :class:`~.corrections.ForwardDelayTable` uses too. ``w(tau) = sum 
 
 :class:`GlowRemoval` inverts the blur per frame. The glow ``g = K * (w x)`` is smooth (a
 low-pass of the image), so it is solved on a grid subsampled by ``f`` (a power of two, the
-kernel's width two to four cells there) by the damped fixed point ``g <- (1 - l) g + l K * (w (y - g))``
-(``l = 2 / (2 + max w)``, which converges for any w >= 0: the operator ``g -> K*(w g)`` has
-its spectrum in [0, max w]), w taken at each step from the phase of the current estimate
-``y - g``, then ``x = y - g`` at full resolution. A phasor deconvolution
+kernel's width two to four cells there) by the damped fixed point
+``g <- (1 - l) g + l K * (w (y - g))`` (``l = 2 / (2 + max w)``, which converges for any
+w >= 0: the operator ``g -> K*(w g)`` has its spectrum in [0, max w]), w taken at each step
+from the phase of the current estimate ``y - g``, then ``x = y - g`` at full resolution, with
+at most :data:`MAX_GLOW_SHARE` of a pixel's phasor removed. A phasor deconvolution
 (Mure-Dubois and Hugli 2007) with a PSF whose weight follows the optical depth to each
 surface (Narasimhan and Nayar 2003), at the cost of two area resizes, two linear resizes and a
 few small Gaussian blurs per frame. With w = 0 everywhere (no fog, no coefficients) the target
