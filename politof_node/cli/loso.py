@@ -9,10 +9,12 @@ every scene at none / thin / medium / thick, with the Monte Carlo's component ta
 (kept: a second run reads them). Then, for each scene with object pixels in turn (the
 held-out one; the empty chamber only calibrates):
 
-1. ``robust`` is calibrated by the documented protocol, the public
-   :func:`politof_node.calibration.robust.calibrate_robust` (what ``politof calibrate robust``
-   runs), on the foggy captures of the *other* scenes, with their geometric depth as the
-   reference;
+1. ``robust`` is calibrated by the documented protocol (docs/CALIBRATION.md) through the
+   public functions: :func:`politof_node.calibration.alpha_scenes.calibrate_alpha_scenes`
+   (``politof calibrate alpha --scenes``), then
+   :func:`politof_node.calibration.robust.calibrate_robust` (``politof calibrate robust
+   --no-alpha``), the chamber's walls named, on the foggy captures of the *other* scenes,
+   with their geometric depth as the reference (a step that refuses writes nothing);
 2. the glow PSF is fitted to the Monte Carlo's glow of the other scenes
    (:func:`politof_node.glowfit.fit_glow_psf`: physics, not depth errors), and ``robust`` with
    that PSF (``robust-glow``) is calibrated as in 1;
@@ -128,23 +130,35 @@ def fit_psf(items: Sequence[Item], calib, settings, rs):
 
 
 def _calibrated(items: Sequence[Item], calib, settings, rs, log):
-    """(calibration, robust options) from the documented protocol on ``items`` (foggy
-    captures, geometric depth as reference); the shipped calibration when the procedure
-    refuses or doubts its fit (it writes nothing then)."""
+    """(calibration, robust options) from the documented protocol (docs/CALIBRATION.md) on
+    ``items`` (foggy captures, geometric depth as reference, the chamber's walls named):
+    ``calibrate alpha --scenes``, then ``calibrate robust --no-alpha`` with that alpha. A
+    step that refuses or doubts its fit writes nothing: the calibration before it is kept."""
+    from ..calibration.alpha_scenes import calibrate_alpha_scenes
     from ..calibration.common import CalibrationError
     from ..calibration.robust import calibrate_robust
+    from ..calibration.scoring import WallPlane
     from ..estimator import robust_settings_for
-    try:
-        res = calibrate_robust([(it.name, it.capture, it.capture.depth_gt) for it in items],
-                               calib, settings, rs=rs)
-    except CalibrationError as e:
-        log(f"  calibration refused ({e}): the shipped one is used")
-        return calib, robust_settings_for(calib)
-    if res.doubts:
-        log(f"  calibration doubted ({'; '.join(res.doubts)}): the shipped one is used")
-        return calib, robust_settings_for(calib)
-    cal = res.apply(calib)
+    walls = [WallPlane.parse(w) for w in CHAMBER_WALLS]
+    use = [(it.name, it.capture, it.capture.depth_gt) for it in items]
+    cal = calib
+    steps = (("alpha", lambda c: calibrate_alpha_scenes(use, c, settings, walls=walls)),
+             ("robust", lambda c: calibrate_robust(use, c, settings, rs=rs, fit_alpha=False,
+                                                   walls=walls)))
+    for name, step in steps:
+        try:
+            res = step(cal)
+            if res.doubts:
+                log(f"  calibrate {name} doubted ({'; '.join(res.doubts)}): nothing written")
+                continue
+            cal = res.apply(cal)                    # validated: a bad value is refused here
+        except CalibrationError as e:
+            log(f"  calibrate {name} refused ({e}): nothing written")
     return cal, robust_settings_for(cal)
+
+
+#: the chamber's side walls, floor and ceiling as ``--walls`` names them (docs/CALIBRATION.md)
+CHAMBER_WALLS = ("x=-0.35", "x=0.35", "y=0.19", "y=-0.19")
 
 
 def _rmse_cm(depth, it: Item) -> float:
