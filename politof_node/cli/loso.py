@@ -7,7 +7,7 @@ Captures of :mod:`politof_node.sim.realistic` (noisy, one frame per polarizer an
 every scene at none / thin / medium / thick, with the Monte Carlo's component tallies
 (:func:`~politof_node.sim.realistic.cross_components`), are simulated once into ``--out``
 (kept: a second run reads them). Then, for each scene with object pixels in turn (the
-held-out one; the empty chamber only calibrates):
+held-out one; a scene without object pixels, the empty chamber, is left out):
 
 1. ``robust`` is calibrated by the documented protocol (docs/CALIBRATION.md) through the
    public functions: :func:`politof_node.calibration.alpha_scenes.calibrate_alpha_scenes`
@@ -174,8 +174,9 @@ def run_fold(held: int, data: Dict[int, Dict[str, Item]], calib, settings, log=p
     from ..estimator import robust_settings_for
     from ..methods import get_method, make_context
     from ..methods.robust import run_robust
-    others = [it for s, per in data.items() if s != held for f, it in per.items()
-              if f != "none"]
+    # scenes without object pixels (the empty chamber) give the calibration nothing to score
+    others = [it for s, per in data.items() if s != held and np.any(per["none"].mask)
+              for f, it in per.items() if f != "none"]
     base = robust_settings_for(calib)
     cal_r, rs_r = _calibrated(others, calib, settings, base, log)
     psf, unexplained = fit_psf(others, calib, settings, base)
@@ -289,7 +290,7 @@ def main(argv=None) -> int:
         return 0
     scored = [s for s in scenes if np.any(data[s]["none"].mask)]
     for s in sorted(set(scenes) - set(scored)):
-        print(f"scene {s}: no object pixels (calibration only)")
+        print(f"scene {s}: no object pixels (left out)")
     scores, consts = {}, {}
     for s in scored:
         scores[s], consts[s] = run_fold(s, data, calib, settings)
