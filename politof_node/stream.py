@@ -26,6 +26,21 @@ Each parallel frame is used once. A pair is refused when the two frames differ i
 The order of results depends only on the order of the frames, so the same frames (a bag)
 give bit-identical outputs.
 
+Frames at other polarizer angles (``any_angle``; METHOD.md section 7). A frame of kind
+``'angled'`` (any angle, e.g. taken while the stage moves), and with ``any_angle`` a parallel
+frame too, is turned into the cross frame it stands for by removing the polarized part of
+the light for its angle (:func:`politof_node.estimator.angle.cross_equivalent`, step
+:meth:`ProcessingCore._as_cross`) and is then descattered as a cross frame; its confidence is
+multiplied by :func:`~politof_node.estimator.angle.angle_penalty`. The polarized part comes
+with each state: the pair's ``parallel - cross`` (box-smoothed over ``polarized_smoothing_px``),
+or, with ``fit_window_s`` > 0, the least-squares fit over the angles of the last
+``fit_window_s`` seconds (:class:`~politof_node.estimator.angle.AngleWindow`), refitted every
+``refit_every_s`` and turned into a parallel + cross pair whose state replaces the current
+one (step :meth:`ProcessingCore._refresh_from_window`: the sweep schedule's state refresh).
+A state older than ``max_state_age_s`` (its pair's newer frame against the frame's stamp) is
+not used: frames then give plain depth (uncorrected, not descattered), flagged ``NO_SIGMA``
+and marked ``descattered=False`` (the stage-lost degraded mode, once its bound is passed).
+
 Every method (:func:`politof_node.methods.get_method`, with its ``options``) runs through
 the same two steps of :class:`~politof_node.methods.Method`: ``estimate`` a state when a pair
 completes (and ``prepare`` its per-state work, in the ``executor`` when there is one), then
@@ -41,6 +56,7 @@ computed only for a ``wants`` that has it, unless the settings' ``min_confidence
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass
 from typing import Any, Dict, List, Optional, Set
 
@@ -48,7 +64,9 @@ import numpy as np
 
 from .config import Calibration, Settings
 from .dehaze import dehaze
-from .estimator import ScatteringState
+from .estimator import NO_SIGMA, ScatteringState
+from .estimator.angle import (AngleWindow, PolarizedPart, angle_penalty, cross_equivalent,
+                              polarized_part_from_pair)
 from .geometry import Geometry
 from .methods import MethodContext, MethodOutput, NeedsParallelFrame, geometry_for, get_method
 from .phasor import Frame, PolarizerPair, frame_from_taps
@@ -64,8 +82,9 @@ class DecodedTaps:
 
     ``taps`` (4, H, W) uint16 raw DN in capture order, ``tap_order`` the index of the tap
     at reference shift k*90 deg; ``ambient`` (H, W) uint16 or float32 DN (the mean of the
-    ambient frames); ``stamp`` [s]; ``kind`` 'parallel' or 'cross'; ``angle_deg`` polarizer
-    angle relative to the source; ``K`` (3, 3), ``dist`` OpenCV coefficients or None,
+    ambient frames); ``stamp`` [s]; ``kind`` 'parallel', 'cross' or 'angled' (any other
+    angle); ``angle_deg`` polarizer angle relative to the source (at the exposure, when the
+    stage moved: ``moving``); ``K`` (3, 3), ``dist`` OpenCV coefficients or None,
     ``light_offset_m`` (3,) in the optical frame [m]; ``saturation_dn`` the sensor's
     saturation level (the lower of it and the calibration's threshold is used; <= 0: the
     calibration's). ``header`` and ``camera_info`` are the message's, carried through
@@ -86,6 +105,7 @@ class DecodedTaps:
     saturation_dn: float = 0.0
     header: Any = None
     camera_info: Any = None
+    moving: bool = False
 
     @property
     def shape(self):
@@ -96,13 +116,18 @@ class DecodedTaps:
 class CrossOutput:
     """Results of one cross frame: ``images`` name -> (H, W) array (only those asked for:
     depth float32 [m] NaN invalid, amplitude [DN], confidence [0, 1], backscatter_amplitude
-    [DN], backscatter_phase [rad], flags uint8); ``state`` used (None: no state yet);
-    ``frame`` the input; ``geometry`` for point clouds."""
+    [DN], backscatter_phase [rad], flags uint8); ``state`` used (None: no state yet, or
+    too old); ``frame`` the input; ``geometry`` for point clouds; ``descattered`` False when
+    the frame got plain cross-polarized depth because its state was older than
+    ``max_state_age_s``; ``state_age_s`` the frame's stamp minus its state's pair [s] (NaN:
+    no state)."""
 
     frame: DecodedTaps
     geometry: Geometry
     images: Dict[str, np.ndarray]
     state: Optional[ScatteringState]
+    descattered: bool = True
+    state_age_s: float = math.nan
 
 
 @dataclass
@@ -120,8 +145,8 @@ class StateOutput:
 @dataclass
 class _PendingState:
     """A pair whose state is being computed (``result``: a Future, or the finished
-    ``(state, dehazed)`` when computed in line); it takes effect for frames stamped at or
-    after ``effective``."""
+    ``(state, dehazed, polarized part)`` when computed in line); it takes effect for frames
+    stamped at or after ``effective``."""
 
     parallel: "_Held"
     cross: "_Held"
@@ -149,13 +174,34 @@ class ProcessingCore:
     still keeps the state current but skips descattering. ``options`` go to the method
     (:func:`~politof_node.methods.get_method`: the robust variants take
     :class:`~politof_node.estimator.RobustSettings` fields, other methods none).
+    ``any_angle``, ``polarized_smoothing_px``, ``fit_window_s``, ``refit_every_s`` and
+    ``max_state_age_s`` [s]: frames at any angle (the module docstring).
     """
 
     def __init__(self, calib: Calibration, settings: Settings, method: str = "polarimetric",
                  max_pair_gap_s: float = 60.0, publish_without_state: bool = False,
-                 state_lag_s: float = 0.0, executor=None, options: Optional[dict] = None):
+                 state_lag_s: float = 0.0, executor=None, options: Optional[dict] = None,
+                 any_angle: bool = False, polarized_smoothing_px: int = 0,
+                 fit_window_s: float = 0.0, refit_every_s: float = 5.0,
+                 max_state_age_s: float = math.inf):
         if not state_lag_s >= 0:
             raise ValueError(f"state_lag_s: must be >= 0, got {state_lag_s}")
+        if not fit_window_s >= 0 or not refit_every_s > 0 or not max_state_age_s > 0:
+            raise ValueError(f"fit_window_s >= 0, refit_every_s > 0 and max_state_age_s > 0 "
+                             f"[s], got {fit_window_s}, {refit_every_s}, {max_state_age_s}")
+        if int(polarized_smoothing_px) < 0:
+            raise ValueError(f"polarized_smoothing_px: must be >= 0, got "
+                             f"{polarized_smoothing_px}")
+        self.any_angle = bool(any_angle)
+        self.polarized_smoothing_px = int(polarized_smoothing_px)
+        self.window = AngleWindow(fit_window_s) if fit_window_s > 0 else None
+        self.refit_every_s = float(refit_every_s)
+        self.max_state_age_s = float(max_state_age_s)
+        #: the polarized part of the newest state (None: none yet)
+        self.polarized: Optional[PolarizedPart] = None
+        #: stamp of the newer frame of the current state's pair [s]
+        self.state_time = math.nan
+        self._last_fit = -math.inf
         self.state_lag_s = float(state_lag_s)
         self.executor = executor
         self._pending: Optional[_PendingState] = None
@@ -171,7 +217,9 @@ class ProcessingCore:
         self._state_geometry: Optional[Geometry] = None
         self._parallel: Optional[_Held] = None
         self._cross: Optional[_Held] = None
-        self.counts = {"pairs": 0, "cross_out": 0, "pairs_refused": 0, "held_dropped": 0}
+        self.counts = {"pairs": 0, "cross_out": 0, "pairs_refused": 0, "held_dropped": 0,
+                       "angled_out": 0, "angled_dropped": 0, "window_fits": 0,
+                       "not_descattered": 0}
 
     # -- per-frame setup ---------------------------------------------------------------------
     def _calib_for(self, f: DecodedTaps) -> Calibration:
@@ -207,17 +255,24 @@ class ProcessingCore:
                              settings=self.settings, state=state, stamp=c.frame.stamp)
 
     # -- the state -------------------------------------------------------------------------
-    def _compute_state(self, p: _Held, c: _Held, want_dehazed: bool):
-        """(state or None, dehazed image or None), the method prepared for the state; touches
-        no attribute the stream uses, so it may run in another thread."""
+    def _compute_state(self, p: _Held, c: _Held, want_dehazed: bool,
+                       part: Optional[PolarizedPart] = None):
+        """(state or None, dehazed image or None, polarized part), the method prepared for
+        the state (``part`` None: the pair's difference); touches no attribute the stream
+        uses, so it may run in another thread."""
         ctx = self._context(c, p, None)
         st = self.method.estimate(ctx)
         self.method.prepare(ctx, st)
-        return st, (self._dehaze(p, c) if want_dehazed else None)
+        if part is None and self.any_angle:
+            part = polarized_part_from_pair(p.phasors, c.phasors,
+                                            max(p.frame.stamp, c.frame.stamp),
+                                            self.polarized_smoothing_px)
+        return st, (self._dehaze(p, c) if want_dehazed else None), part
 
-    def _start_pair(self, p: _Held, c: _Held, wants: Set[str]) -> None:
+    def _start_pair(self, p: _Held, c: _Held, wants: Set[str],
+                    part: Optional[PolarizedPart] = None) -> None:
         p.used = True
-        args = (p, c, "dehazed" in wants)
+        args = (p, c, "dehazed" in wants, part)
         res = (self.executor.submit(self._compute_state, *args) if self.executor is not None
                else self._compute_state(*args))
         self._pending = _PendingState(parallel=p, cross=c, result=res,
@@ -229,12 +284,14 @@ class ProcessingCore:
         none for a method without states."""
         job, self._pending = self._pending, None
         res = job.result
-        st, dehazed = res.result() if hasattr(res, "result") else res
+        st, dehazed, part = res.result() if hasattr(res, "result") else res
         self.counts["pairs"] += 1
+        self.polarized = part
+        self.state_time = max(job.parallel.frame.stamp, job.cross.frame.stamp)
+        self._state_geometry = job.cross.geometry
         if st is None:
             return []
         self.state = st
-        self._state_geometry = job.cross.geometry
         return [StateOutput(state=st, parallel=job.parallel.frame, cross=job.cross.frame,
                             dehazed=dehazed)]
 
@@ -249,11 +306,22 @@ class ProcessingCore:
         return self.state is not None and self._state_geometry is g
 
     # -- outputs ---------------------------------------------------------------------------
-    def _cross_output(self, c: _Held, wants: Set[str]) -> Optional[CrossOutput]:
-        """The outputs of cross frame ``c``; None (the frame stays held) when the method
-        needs a parallel frame that has not come yet."""
+    def state_age(self, stamp: float) -> float:
+        """Age [s] of the current state at ``stamp`` (0 for its own pair's frames; NaN: no
+        state)."""
+        return max(stamp - self.state_time, 0.0) if self.state is not None else math.nan
+
+    def _cross_output(self, c: _Held, wants: Set[str],
+                      penalty: Optional[np.ndarray] = None) -> Optional[CrossOutput]:
+        """The outputs of cross frame ``c`` (a cross-equivalent one: its confidence times
+        ``penalty``); None (the frame stays held) when the method needs a parallel frame
+        that has not come yet."""
         img_wants = [k for k in IMAGE_OUTPUTS if k in wants]
         state = self.state if self._has_state_for(c.geometry) else None
+        age = self.state_age(c.frame.stamp) if state is not None else math.nan
+        stale = age > self.max_state_age_s
+        if stale:
+            state = None
         images: Dict[str, np.ndarray] = {}
         if img_wants:
             p = self._parallel
@@ -264,9 +332,71 @@ class ProcessingCore:
             except NeedsParallelFrame:
                 return None
             images = _images(out, img_wants)
+            if penalty is not None and "confidence" in images:
+                images["confidence"] = images["confidence"] * penalty
+            if stale and "flags" in images:
+                images["flags"] = images["flags"] | np.uint8(NO_SIGMA)
         c.used = True
         self.counts["cross_out"] += 1
-        return CrossOutput(frame=c.frame, geometry=c.geometry, images=images, state=state)
+        if stale:
+            self.counts["not_descattered"] += 1
+        return CrossOutput(frame=c.frame, geometry=c.geometry, images=images, state=state,
+                           descattered=not stale, state_age_s=age)
+
+    # -- frames at other angles --------------------------------------------------------------
+    def _as_cross(self, h: _Held) -> Optional[_Held]:
+        """Angle correction: the cross-equivalent of frame ``h`` (taken at any angle); the
+        frame as it is once the state is older than ``max_state_age_s`` (it gets plain
+        depth, flagged); None while there is no polarized part for its geometry."""
+        if self.state is not None and self.state_age(h.frame.stamp) > self.max_state_age_s:
+            return h
+        part = self.polarized
+        if part is None or self._state_geometry is not h.geometry:
+            return None
+        x = cross_equivalent(h.phasors, part, h.frame.angle_deg)
+        return _Held(frame=h.frame, geometry=h.geometry, phasors=x, calib=h.calib)
+
+    def _angled_output(self, h: _Held, wants: Set[str]) -> List[CrossOutput]:
+        """The output of a frame at a non-cross angle, descattered as its cross-equivalent."""
+        x = self._as_cross(h)
+        if x is None or not (self._has_state_for(h.geometry) or self.publish_without_state
+                             or not self.method.needs_state):
+            self.counts["angled_dropped"] += 1
+            return []
+        st = self.settings
+        pen = (angle_penalty(x.phasors, self.polarized, h.frame.angle_deg, st.gain_dn_per_e,
+                             st.read_noise_dn, h.frame.ambient)
+               if "confidence" in wants and x is not h else None)
+        co = self._cross_output(x, wants, pen)
+        if co is None:
+            self.counts["angled_dropped"] += 1
+            return []
+        self.counts["angled_out"] += 1
+        return [co]
+
+    def _refresh_from_window(self, h: _Held, wants: Set[str]) -> List[StateOutput]:
+        """State management of the sweep schedule: add frame ``h`` to the angle window and,
+        every ``refit_every_s``, fit it into a parallel + cross pair and start its state."""
+        if self.window is None or not math.isfinite(h.frame.angle_deg):
+            return []
+        self.window.add(h.phasors, h.frame.angle_deg, h.frame.stamp)
+        if h.frame.stamp - self._last_fit < self.refit_every_s:
+            return []
+        fit = self.window.fit(h.frame.stamp, self.polarized_smoothing_px)
+        if fit is None:
+            return []
+        self._last_fit = h.frame.stamp
+        self.counts["window_fits"] += 1
+        par, crs, part = fit
+        hp = _Held(frame=h.frame, geometry=h.geometry, phasors=par, calib=h.calib)
+        hc = _Held(frame=h.frame, geometry=h.geometry, phasors=crs, calib=h.calib, used=True)
+        out: List[StateOutput] = []
+        if self._pending is not None:
+            out.extend(self._adopt())
+        self._start_pair(hp, hc, wants, part if self.any_angle else None)
+        if not self._has_state_for(h.geometry):
+            out.extend(self._adopt())                    # no older state to use meanwhile
+        return out
 
     # -- entry point -----------------------------------------------------------------------
     def process(self, f: DecodedTaps, wants: Set[str]) -> List[Any]:
@@ -275,6 +405,11 @@ class ProcessingCore:
         h = self._hold(f)
         if self._pending is not None and f.stamp >= self._pending.effective:
             out.extend(self._adopt())
+        out.extend(self._refresh_from_window(h, wants))
+        if f.kind == "angled":
+            if self.any_angle:
+                out.extend(self._angled_output(h, wants))
+            return out
         if f.kind == "parallel":
             self._parallel = h
             c = self._cross
@@ -290,6 +425,8 @@ class ProcessingCore:
                         out.append(co)
             elif c is not None:
                 self.counts["pairs_refused"] += 1
+            if self.any_angle:
+                out.extend(self._angled_output(h, wants))
             return out
         # a cross frame
         prev = self._cross
