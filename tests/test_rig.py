@@ -26,6 +26,14 @@ def rig_config(name, **kw):
                      binning=4, reconnect_interval_s=0.2, **kw)
 
 
+def slow_config(name, **kw):
+    """The stage at 5 x its real speed (50 deg/s): a move lasts many frames."""
+    cfg = rig_config(name, **kw)
+    cfg.stage_url = f"sim://stage?world={name}&time_scale=5"
+    cfg.sensor_url = cfg.sensor_url.replace("time_scale=4", "time_scale=1")
+    return cfg
+
+
 class Recorder:
     """The emit and log callbacks of an Acquisition, with a wait for the n-th shot."""
 
@@ -97,15 +105,118 @@ def test_pair_mode_alternates_and_the_parallel_frame_sees_the_backscatter(runnin
 
 def test_continuous_mode_streams_cross_frames_between_parallel_visits(running):
     dev, acq, rec = running(rig_config("rig-cont", mode="continuous", parallel_every_s=600.0))
-    shots = rec.wait(6)[:6]
+    deadline = time.monotonic() + WAIT_S
+    while sum(not s.moving for s in rec.shots) < 6 and time.monotonic() < deadline:
+        rec.wait(len(rec.shots) + 1)
     # a cross frame with a fresh ambient, the parallel visit (a state is needed), back to
-    # cross with a fresh ambient, then streamed cross frames reusing that ambient
+    # cross with a fresh ambient, then streamed cross frames reusing that ambient; the
+    # frames streamed during the moves in between are marked moving
+    shots = [s for s in rec.shots if not s.moving][:6]
     assert [s.angle_commanded_deg for s in shots] == [90.0, 0.0, 90.0, 90.0, 90.0, 90.0]
     assert shots[2].ambient_time != shots[1].ambient_time
     assert all(s.ambient_time == shots[2].ambient_time for s in shots[3:])
     assert all(s.raw.ambient_phases is None for s in shots[3:])       # no ambient taken
     seq = [s.raw.sequence for s in shots[2:]]
     assert seq == sorted(seq) and len(set(seq)) == len(seq)
+
+
+def moving_legs(shots):
+    """[(commanded, [measured angles of its moving shots], ended)] of the runs of
+    consecutive shots with one commanded angle (a move and what follows it); ``ended``: a
+    still shot came after the move."""
+    legs = []
+    for s in shots:
+        if not legs or legs[-1][0] != s.angle_commanded_deg:
+            legs.append((s.angle_commanded_deg, [], []))
+        (legs[-1][1] if s.moving else legs[-1][2]).append(s.angle_measured_deg)
+    return [(c, a, bool(still)) for c, a, still in legs]
+
+
+def wait_legs(rec, n):
+    """Wait until ``n`` legs have ended."""
+    deadline = time.monotonic() + WAIT_S
+    while sum(e for *_, e in moving_legs(rec.shots)) < n and time.monotonic() < deadline:
+        rec.wait(len(rec.shots) + 1)
+    return moving_legs(rec.shots)
+
+
+def test_frames_during_a_move_get_the_interpolated_angle(running):
+    """The stage turns at 10 deg/s x 5 (time_scale); the sensor streams meanwhile. Each
+    moving frame's angle lies between the ends and follows the motion, and is close to the
+    emulated mount's angle when the frame was read."""
+    reset_worlds()
+    cfg = slow_config("rig-move", mode="continuous", parallel_every_s=600.0)
+    truth = []
+    dev = Devices(cfg)
+    rec = Recorder()
+
+    def emit(shot):
+        truth.append(dev.stage.emulator.physical_angle_deg())
+        rec.emit(shot)
+
+    acq = Acquisition(cfg, dev, emit, rec.log).start()
+    try:
+        legs = wait_legs(rec, 3)
+    finally:
+        acq.stop()
+        with dev.lock:
+            dev.close()
+    # from the home position to cross, to parallel, back to cross
+    assert [c for c, *_ in legs[:3]] == [90.0, 0.0, 90.0]
+    for target, angles, _ in legs[:3]:
+        a = np.asarray(angles)
+        assert len(a) >= 5                                  # ~1.8 s of streaming per leg
+        assert np.all((a >= -0.5) & (a <= 90.5))
+        step = np.diff(a) * (1 if target == 90.0 else -1)
+        assert np.all(step >= -1e-6) and np.sum(step > 0) >= len(a) // 2
+    moving = [(s.angle_measured_deg, tr) for s, tr in zip(rec.shots, truth) if s.moving]
+    err = np.array([abs(angle_difference_deg(m, tr, 360.0)) for m, tr in moving])
+    # the mount turns 50 deg/s: about 2.5 deg between a frame's exposure and its emission
+    assert np.median(err) < 5.0, err
+
+
+def test_sweep_mode_streams_between_its_ends_without_stopping(running):
+    dev, acq, rec = running(slow_config("rig-sweep", mode="sweep",
+                                        sweep_angles_deg=[60.0, 120.0]))
+    legs = wait_legs(rec, 3)
+    # after homing: to 120, then 60, 120, ... with one still frame (a fresh ambient) at
+    # each end and every other frame taken while the stage turns
+    assert [c for c, *_ in legs[:3]] == [120.0, 60.0, 120.0]
+    for target, angles, _ in legs[1:3]:
+        assert len(angles) >= 5 and all(59.5 <= a <= 120.5 for a in angles)
+    still = [s for s in rec.shots if not s.moving]
+    assert len(still) <= len(legs) + 1
+    with pytest.raises(ConfigError, match="sweep_angles_deg"):
+        RigConfig(mode="sweep", sweep_angles_deg=[90.0, 95.0])
+
+
+def test_stage_unplug_in_continuous_mode_keeps_frames_flowing_and_rehomes(running):
+    cfg = rig_config("rig-lost", mode="continuous", parallel_every_s=600.0)
+    dev, acq, rec = running(cfg)
+    deadline = time.monotonic() + WAIT_S
+    while sum(not s.moving for s in rec.shots) < 4 and time.monotonic() < deadline:
+        rec.wait(len(rec.shots) + 1)
+    emu = dev.stage.emulator
+    emu.unplug()
+    while not dev.stage_error and time.monotonic() < deadline:
+        time.sleep(0.02)
+    assert dev.stage_error and math.isfinite(dev.stage_lost_since)
+    n = len(rec.shots)
+    rec.wait(n + 10)                                    # the sensor goes on
+    lost = [s for s in rec.shots[n:] if math.isnan(s.angle_measured_deg) and not s.moving]
+    assert len(lost) >= 5 and all(s.angle_commanded_deg == 90.0 for s in lost)
+    emu.replug()                                        # a power cycle: homing lost
+    while dev.stage_error and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert dev.stage_error == "" and not math.isfinite(dev.stage_lost_since)
+    assert any("re-homed" in e for e in dev.events)
+    m = len(rec.shots)
+    while sum(not s.moving and math.isfinite(s.angle_measured_deg)
+              for s in rec.shots[m:]) < 3 and time.monotonic() < deadline:
+        rec.wait(len(rec.shots) + 1)
+    back = [s for s in rec.shots[m:] if not s.moving and math.isfinite(s.angle_measured_deg)]
+    assert abs(angle_difference_deg(back[-1].angle_measured_deg, 90.0)) <= 0.2
+    assert dev.sensor_error == ""
 
 
 def test_a_sensor_unplug_is_named_reported_and_recovered(running):

@@ -11,7 +11,20 @@ reconnect state and error counters; :class:`Acquisition` runs the capture schedu
   last refresh reused), and every ``parallel_every_s`` move to 0 deg, capture a parallel
   frame and a fresh ambient, and move back (METHOD.md section 6: only sigma needs the
   parallel frame);
+- ``sweep``: the stage turns slowly and without stopping between the two angles of
+  ``sweep_angles_deg`` (default 45 and 135 deg, around cross) while the sensor streams at its
+  frame rate; a capture with a fresh ambient frame is taken at each end. The processing fits
+  the scattering state over the angles seen (METHOD.md section 7);
 - ``idle``: no automatic captures.
+
+Every move of ``continuous`` and ``sweep`` streams frames while the stage turns: each frame
+gets the polarizer angle of the stage's position reports interpolated to its exposure
+(:class:`~.positions.PositionTrack`) and is marked ``moving``, so that depth never stops.
+
+A stage that goes away while the sensor works (``continuous`` and ``sweep``) does not stop
+the stream: frames go on at the angle the polarizer was left at (the target of the move it
+was making, once that move would have ended), with the measured angle NaN, while the stage is
+reopened in the background; after the replug it homes again and the schedule resumes.
 
 A failing device is reported (its error names it: :class:`~.errors.DeviceError`), reopened
 every ``reconnect_interval_s`` (the sensor re-runs its start-up sequence and configuration,
@@ -32,10 +45,13 @@ from ..config import ConfigError
 from ..counters import Counts
 from .errors import DeviceDisconnected, DeviceError, DeviceFault, DeviceNotFound, LimitError
 from .mlx75027 import SensorConfig
+from .positions import PositionTrack, exposure_time
 from .registry import open_sensor, open_stage
-from .sequencer import CaptureSequencer, SequencerConfig
+from .sequencer import CaptureSequencer, SequencerConfig, angle_difference_deg
 
-MODES = ("pair", "continuous", "list", "idle")
+MODES = ("pair", "continuous", "sweep", "list", "idle")
+#: modes that stream frames at the sensor's rate (and go on without the stage)
+STREAMING_MODES = ("continuous", "sweep")
 OUTPUT_MODES = {"raw_a": "RAW_A", "raw_b": "RAW_B"}
 
 
@@ -63,6 +79,8 @@ class RigConfig:
     max_angle_deg: float = 360.0
     stage_velocity_deg_s: float = 10.0
     reconnect_interval_s: float = 1.0
+    sweep_angles_deg: List[float] = field(default_factory=lambda: [45.0, 135.0])
+    stream_without_stage: bool = True
 
     def __post_init__(self):
         if self.mode not in MODES:
@@ -77,6 +95,12 @@ class RigConfig:
         if self.mode in ("pair", "continuous") and len(self.angles_deg) != 2:
             raise ConfigError(f"angles_deg: {self.mode} mode takes [cross, parallel], got "
                               f"{self.angles_deg} (mode 'list' cycles through any angles)")
+        if len(self.sweep_angles_deg) != 2 or abs(angle_difference_deg(
+                *(float(a) for a in self.sweep_angles_deg))) < 10.0:
+            raise ConfigError(f"sweep_angles_deg: two angles at least 10 deg apart (mod 180), "
+                              f"got {self.sweep_angles_deg}")
+        for a in self.sweep_angles_deg:
+            self.check_angle(a)
         if self.binning not in (1, 2, 4, 8):
             raise ConfigError(f"binning: 1, 2, 4 or 8, got {self.binning}")
         if self.reconnect_interval_s <= 0:
@@ -103,7 +127,8 @@ class RigConfig:
 class Shot:
     """One capture ready to publish: ``raw`` (a mlx_driver.RawCapture), the polarizer
     angles [deg] relative to the source, the ambient sum (H, W) with its frame count and
-    host (monotonic) time."""
+    host (monotonic) time; ``moving``: the stage turned while the frame was exposed (the
+    measured angle is then the reports' at the exposure)."""
 
     raw: object
     angle_commanded_deg: float
@@ -111,6 +136,7 @@ class Shot:
     ambient_sum: np.ndarray
     ambient_count: int
     ambient_time: float
+    moving: bool = False
 
 
 class Devices:
@@ -133,6 +159,11 @@ class Devices:
         self.angle_commanded = math.nan      # relative to the source [deg]
         self.angle_measured = math.nan
         self._next_try = {"stage": 0.0, "sensor": 0.0}
+        #: host time the stage was lost at (NaN: it is not lost)
+        self.stage_lost_since = math.nan
+        #: the stage is homing again after a reopen (in the background)
+        self.rehoming = False
+        self._stage_thread: Optional[threading.Thread] = None
 
     def _note(self, text: str) -> None:
         self.events.append(f"{time.strftime('%H:%M:%S')} {text}")
@@ -143,8 +174,15 @@ class Devices:
         return self.sequencer is not None and not self.stage_error and not self.sensor_error
 
     # -- open / recover ----------------------------------------------------------------------
-    def ensure(self, log: Callable[[str], None]) -> bool:
-        """Open or reopen whatever is down (rate limited); True when both are usable."""
+    @property
+    def sensor_ok(self) -> bool:
+        return self.sensor is not None and not self.sensor_error
+
+    def ensure(self, log: Callable[[str], None], stage_in_background: bool = False) -> bool:
+        """Open or reopen whatever is down (rate limited); True when both are usable.
+        ``stage_in_background``: a lost stage is reopened (and homed) in a thread of its
+        own, so that the caller may stream from the sensor meanwhile (the caller holds the
+        lock; the thread takes it only to install the new sequencer)."""
         now = time.monotonic()
         changed = False
         if self.sensor is None or self.sensor_error:
@@ -152,9 +190,17 @@ class Devices:
                 self._next_try["sensor"] = now + self.cfg.reconnect_interval_s
                 changed |= self._recover_sensor(log)
         if self.stage is None or self.stage_error:
-            if now >= self._next_try["stage"]:
+            if self._stage_thread is not None and self._stage_thread.is_alive():
+                pass
+            elif now >= self._next_try["stage"]:
                 self._next_try["stage"] = now + self.cfg.reconnect_interval_s
-                changed |= self._recover_stage(log)
+                if stage_in_background and self.stage is not None:
+                    self._stage_thread = threading.Thread(
+                        target=self._recover_stage_in_background, args=(log,),
+                        name="stage-reconnect", daemon=True)
+                    self._stage_thread.start()
+                else:
+                    changed |= self._recover_stage(log)
         if changed or (self.sequencer is None and not self.stage_error
                        and not self.sensor_error):
             self.new_sequencer()
@@ -178,6 +224,8 @@ class Devices:
         """Count and report (once per distinct error) that the stage or sensor is away."""
         self.errors.inc(f"{which} {type(e).__name__}")
         msg = f"{type(e).__name__}: {e}"
+        if which == "stage" and not math.isfinite(self.stage_lost_since):
+            self.stage_lost_since = time.monotonic()
         if msg != getattr(self, f"{which}_error"):
             log(f"{which} unavailable: {msg}; retrying every "
                 f"{self.cfg.reconnect_interval_s:g} s")
@@ -203,7 +251,15 @@ class Devices:
         except DeviceError as e:
             return self._unavailable("sensor", e, log)
 
-    def _recover_stage(self, log) -> bool:
+    def _recover_stage_in_background(self, log) -> None:
+        if self._recover_stage(log, home_apart=True):
+            with self.lock:
+                self.new_sequencer()
+
+    def _recover_stage(self, log, home_apart: bool = False) -> bool:
+        """Open or reopen the stage (homing it if configured); ``home_apart``: after a
+        reopen, home as a step of its own, with ``rehoming`` set meanwhile (the stream reads
+        the polarizer's angle from the stage's reports while it turns)."""
         try:
             if self.stage is None:
                 self.stage = open_stage(self.cfg.stage_url,
@@ -214,10 +270,18 @@ class Devices:
                     self._note("stage homed")
             else:
                 rep = self.stage.reconnect(timeout=self.cfg.reconnect_interval_s,
-                                           rehome=self.cfg.home_on_start)
+                                           rehome=self.cfg.home_on_start and not home_apart)
                 self.stage_reconnects += 1
                 self._note(f"stage reconnected: {rep.message}")
+                if home_apart and self.cfg.home_on_start and not rep.homed:
+                    self.rehoming = True
+                    try:
+                        self.stage.home()
+                    finally:
+                        self.rehoming = False
+                    self._note("stage re-homed")
             self.stage_error = ""
+            self.stage_lost_since = math.nan
             log(self.events[-1])
             return True
         except DeviceError as e:
@@ -234,6 +298,8 @@ class Devices:
             setattr(self, f"{which}_error", f"{type(exc).__name__}: {exc}")
             self._next_try[which] = 0.0
             self.sequencer = None
+            if which == "stage" and not math.isfinite(self.stage_lost_since):
+                self.stage_lost_since = time.monotonic()
         else:
             # the sequencer's cached angle may be wrong after a failed move or capture
             self.new_sequencer()
@@ -300,6 +366,12 @@ class Acquisition:
         self._ambient = None            # (sum, count, host time) of the newest ambient
         self._last_parallel = -math.inf
         self._idx = 0
+        #: the stage's position reports, interpolated to each frame's exposure
+        self.track = PositionTrack()
+        #: (angle [deg], host time [s]): where the polarizer stands from that time on (the
+        #: target of the newest move and when it should have ended); None: unknown
+        self.resting: Optional[tuple] = None
+        self._sweep_end = 1
 
     def start(self) -> "Acquisition":
         self._thread.start()
@@ -317,33 +389,47 @@ class Acquisition:
 
     def _run(self) -> None:
         while not self._stop.is_set():
+            streaming = self.cfg.mode in STREAMING_MODES and self.cfg.stream_without_stage
             with self.dev.lock:
-                ok = self.dev.ensure(self.log)
+                ok = self.dev.ensure(self.log, stage_in_background=streaming)
+                without_stage = (not ok and streaming and self.dev.sensor_ok
+                                 and self._ambient is not None)
+            if without_stage:
+                self._guarded(self._stream_without_stage)
+                continue
             if not ok:
                 self._stop.wait(0.1)
                 continue
             if self.cfg.mode == "idle":
                 self._stop.wait(0.1)
                 continue
-            try:
-                if self.cfg.mode == "continuous":
-                    self._continuous()
-                else:
-                    self._step_list()
-            except DeviceError as e:
-                with self.dev.lock:
-                    self.dev.fail(e)
-                self.log(f"device error: {type(e).__name__}: {e}")
-                self._stop.wait(0.05)
-            except Exception as e:  # keep the node alive; the error is counted and logged
-                self.dev.errors.inc(f"driver {type(e).__name__}")
-                self.log(f"acquisition error: {type(e).__name__}: {e}")
-                self._stop.wait(0.5)
+            self._guarded({"continuous": self._continuous,
+                           "sweep": self._sweep}.get(self.cfg.mode, self._step_list))
+
+    def _guarded(self, step: Callable[[], None]) -> None:
+        """Run one step of the schedule; device errors go to :meth:`Devices.fail`, any other
+        error is counted and logged (the node stays alive)."""
+        try:
+            step()
+        except DeviceError as e:
+            with self.dev.lock:
+                self.dev.fail(e)
+            self.log(f"device error: {type(e).__name__}: {e}")
+            self._stop.wait(0.05)
+        except Exception as e:  # keep the node alive; the error is counted and logged
+            self.dev.errors.inc(f"driver {type(e).__name__}")
+            self.log(f"acquisition error: {type(e).__name__}: {e}")
+            self._stop.wait(0.5)
 
     # -- one shot at an angle -----------------------------------------------------------------
     def shot(self, angle: float) -> Shot:
-        """Move if needed and capture (taps and an ambient frame) at ``angle``; the caller
-        holds the device lock."""
+        """Move if needed and capture (taps and an ambient frame) at ``angle`` (NaN: where
+        the stage stands, its angle unknown); the caller holds the device lock."""
+        if math.isnan(angle):
+            raw = self.dev.sensor.capture(ambient=True)
+            s, n = ambient_of(raw)
+            self._ambient = (s, n, float(raw.ambient_host_timestamps_s[0]))
+            return Shot(raw, math.nan, math.nan, s, n, self._ambient[2])
         cap = self.dev.capture_at(angle)
         raw = cap.raw
         if getattr(raw, "ambient_phases", None) is not None:
@@ -352,6 +438,7 @@ class Acquisition:
         if self._ambient is None:
             raise DeviceFault("no ambient frame yet", device="sensor")
         s, n, t = self._ambient
+        self.resting = (cap.measured_angle_deg, time.monotonic())
         return Shot(raw, cap.commanded_angle_deg, cap.measured_angle_deg, s, n, t)
 
     def _step_list(self) -> None:
@@ -365,36 +452,148 @@ class Acquisition:
 
     def _continuous(self) -> None:
         cross, par = (float(a) for a in self.cfg.angles_deg)
+        self._move_streaming(cross)
         with self.dev.lock:
             shot = self.shot(cross)             # a fresh ambient at the cross angle
         self.emit(shot)
         if time.monotonic() - self._last_parallel >= self.cfg.parallel_every_s:
+            self._move_streaming(par)
             with self.dev.lock:
                 shot = self.shot(par)
             self._last_parallel = time.monotonic()
             self.emit(shot)
             return                  # back to the cross angle (with a fresh ambient) first
         # stream cross frames until the next parallel visit is due
+        self._stream(lambda: time.monotonic() - self._last_parallel < self.cfg.parallel_every_s
+                     and self.dev.sequencer is not None and self.dev.angle_commanded == cross
+                     and self._stage_alive())
+
+    def _sweep(self) -> None:
+        """One leg of the sweep: to the next end while streaming, a fresh ambient there."""
+        end = float(self.cfg.sweep_angles_deg[self._sweep_end])
+        self._move_streaming(end)
+        with self.dev.lock:
+            shot = self.shot(end)
+        self.emit(shot)
+        self._sweep_end = 1 - self._sweep_end
+
+    # -- streaming -------------------------------------------------------------------------------
+    def _stream(self, go_on: Callable[[], bool], frame: Optional[Callable] = None) -> None:
+        """Emit the sensor's frame sets (with the newest ambient) while ``go_on()`` (checked
+        under the device lock before each); ``frame(raw)`` gives a frame's (commanded,
+        measured, moving) angles, default the devices' current ones, and may end the stream
+        by raising StopIteration after its frame."""
         it = None
         try:
             while not self._stop.is_set():
                 t0 = time.monotonic()
-                if t0 - self._last_parallel >= self.cfg.parallel_every_s:
-                    return
+                last = False
                 with self.dev.lock:
-                    if self.dev.sequencer is None or self.dev.angle_commanded != cross:
-                        return      # a service moved the stage, or a device failed
+                    if not go_on():
+                        return
                     if it is None:
                         it = self.dev.sensor.frame_sets()
                     raw = next(it)
+                    if frame is None:
+                        ang = (self.dev.angle_commanded, self.dev.angle_measured, False)
+                    else:
+                        try:
+                            ang = frame(raw)
+                        except StopIteration as e:
+                            ang, last = e.value, True
                     s, n, ta = self._ambient
-                    shot = Shot(raw, self.dev.angle_commanded, self.dev.angle_measured,
-                                s, n, ta)
-                self.emit(shot)
+                self.emit(Shot(raw, ang[0], ang[1], s, n, ta, moving=ang[2]))
+                if last:
+                    return
                 self._pace(t0)
         finally:
             if it is not None:
                 it.close()
 
+    def _stage_alive(self) -> bool:
+        """True, or DeviceDisconnected when the stage's link is gone (no I/O: its last
+        status), so that a stage lost while it stands still is noticed too."""
+        self.dev.stage.status(fresh=False)
+        return True
 
-__all__ = ["RigConfig", "MODES", "OUTPUT_MODES", "Shot", "Devices", "Acquisition", "ambient_of"]
+    def _report(self) -> None:
+        """Ask the stage where it is now and keep the report (the caller holds the lock)."""
+        st = self.dev.stage.status()
+        self.track.add(st.timestamp, st.position_deg - self.cfg.polarizer_zero_deg, st.moving)
+
+    def _move_time_s(self, target: float) -> float:
+        """A generous bound of how long the move to ``target`` takes [s] (real time)."""
+        here = self.track.newest
+        dist = 180.0 if here is None else abs(angle_difference_deg(target, here.angle_deg,
+                                                                     360.0))
+        scale = float(getattr(getattr(self.dev.stage, "cfg", None), "time_scale", 1.0) or 1.0)
+        return (1.25 * dist / max(self.cfg.stage_velocity_deg_s, 1e-3) + 1.0) / scale
+
+    def _move_streaming(self, target: float) -> None:
+        """Turn the polarizer to ``target`` while the sensor streams: every frame gets the
+        angle of the position reports interpolated to its exposure and is marked moving.
+        Nothing to do when the polarizer is already there."""
+        with self.dev.lock:
+            seq = self.dev.sequencer
+            if seq is None or seq.stage is None or seq.at(target):
+                return
+            if self._ambient is None:
+                self.shot(math.nan)               # an ambient frame where the stage stands
+            self._report()
+            self.resting = (target, time.monotonic() + self._move_time_s(target))
+            seq.begin_move(target)
+            self.dev.angle_commanded, self.dev.angle_measured = float(target), math.nan
+
+        def frame(raw):
+            self._report()
+            t = exposure_time(raw.host_timestamps_s, float(np.mean(raw.tint_us)) * 1e-6)
+            where = self.track.at(t)
+            ang = (float(target), where.angle_deg, where.moving)
+            now = self.track.newest
+            if not now.moving and abs(angle_difference_deg(now.angle_deg, target)) \
+                    <= self.cfg.angle_tolerance_deg:
+                raise StopIteration(ang)
+            return ang
+
+        self._stream(lambda: self.dev.sequencer is seq, frame)
+        with self.dev.lock:
+            if self.dev.sequencer is seq:
+                self.dev.angle_measured = seq.end_move(target)
+                self.resting = (self.dev.angle_measured, time.monotonic())
+                if self.cfg.settle_s:
+                    self._stop.wait(self.cfg.settle_s)
+
+    def _stream_without_stage(self) -> None:
+        """The stage is lost: stream at the angle the polarizer was left at (once the move
+        it was making would have ended) with the measured angle NaN, until it is back."""
+        if self.resting is None or time.monotonic() < self.resting[1]:
+            self._stop.wait(0.05)                 # where it stands is not known yet
+            return
+        angle = float(self.resting[0])
+        nxt = [time.monotonic() + self.cfg.reconnect_interval_s]
+        self.track.clear()
+
+        def go_on():
+            if time.monotonic() >= nxt[0]:        # the stage's reopening runs meanwhile
+                nxt[0] = time.monotonic() + self.cfg.reconnect_interval_s
+                self.dev.ensure(self.log, stage_in_background=True)
+            return self.dev.sensor_ok and bool(self.dev.stage_error)
+
+        def frame(raw):
+            if not self.dev.rehoming:
+                return angle, math.nan, False
+            # homing after the replug: before it ends the counter counts from where the
+            # polarizer stood at power-on (``angle``), after it from the home position
+            st = self.dev.stage.status(fresh=False)
+            sign = float(getattr(getattr(self.dev.stage, "cfg", None), "angle_sign", 1.0))
+            here = (st.position_deg - self.cfg.polarizer_zero_deg if st.homed
+                    else angle + sign * st.counter_deg)
+            self.track.add(st.timestamp, here, st.moving or st.homing)
+            where = self.track.at(exposure_time(raw.host_timestamps_s,
+                                                float(np.mean(raw.tint_us)) * 1e-6))
+            return angle, where.angle_deg, True
+
+        self._stream(go_on, frame)
+
+
+__all__ = ["RigConfig", "MODES", "STREAMING_MODES", "OUTPUT_MODES", "Shot", "Devices", "Acquisition", "ambient_of"]

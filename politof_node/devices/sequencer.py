@@ -121,25 +121,40 @@ class CaptureSequencer:
     # -- one capture -------------------------------------------------------------------------
     def move(self, polarizer_deg: float) -> float:
         """Turn the detector polarizer to ``polarizer_deg``; returns the measured angle."""
-        cfg = self.config
         if self.stage is None:
             self._angle = self._measured = 90.0
             return 90.0
-        if self._angle is not None and self._measured is not None and \
-                abs(angle_difference_deg(polarizer_deg, self._angle)) < 1e-9:
+        if self.at(polarizer_deg):
             return self._measured
-        target = polarizer_deg + cfg.polarizer_zero_deg
-        measured_stage = self.stage.move_to(target)
+        self.begin_move(polarizer_deg)
+        measured = self.end_move(polarizer_deg)
+        if self.config.settle_s:
+            time.sleep(self.config.settle_s)
+        return measured
+
+    def at(self, polarizer_deg: float) -> bool:
+        """Whether the polarizer is known to stand at ``polarizer_deg`` (no move needed)."""
+        return (self._angle is not None and self._measured is not None
+                and abs(angle_difference_deg(polarizer_deg, self._angle)) < 1e-9)
+
+    def begin_move(self, polarizer_deg: float) -> None:
+        """Start turning the polarizer to ``polarizer_deg`` and return at once (frames may be
+        taken meanwhile); :meth:`end_move` waits for the end. The cached angle is forgotten."""
+        self._angle = self._measured = None
+        self.stage.move_to(polarizer_deg + self.config.polarizer_zero_deg, wait=False)
+
+    def end_move(self, polarizer_deg: float) -> float:
+        """Wait for the move :meth:`begin_move` started and check where it ended; returns the
+        measured polarizer angle (next to the command, in the command's half-turn)."""
+        cfg = self.config
+        measured_stage = self.stage.wait_move()
         measured = measured_stage - cfg.polarizer_zero_deg
         err = angle_difference_deg(measured, polarizer_deg)
         if abs(err) > cfg.angle_tolerance_deg:
             raise DeviceError(f"polarizer at {measured:.3f} deg after a move to "
                               f"{polarizer_deg:.3f} deg (tolerance {cfg.angle_tolerance_deg} deg)",
                               device="stage")
-        if cfg.settle_s:
-            time.sleep(cfg.settle_s)
         self._angle, self._stage_deg = polarizer_deg, measured_stage
-        # report the measured angle next to the command, in the command's half-turn
         self._measured = polarizer_deg + err
         return self._measured
 
