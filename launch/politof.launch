@@ -47,10 +47,19 @@
   <arg name="stage_url" default=""/>
   <arg name="sensor_url" default=""/>
   <!-- acquisition: 'pair' (alternate the angles), 'continuous' (cross frames at the sensor
-       rate, a parallel frame every parallel_every_s), 'list' (cycle through angles_deg) -->
+       rate, a parallel frame every parallel_every_s), 'sweep' (the stage turns without
+       stopping between sweep_angles_deg while the sensor streams), 'list' (cycle through
+       angles_deg); continuous and sweep stream during every stage move -->
   <arg name="mode" default="pair"/>
   <arg name="angles_deg" default="[90.0, 0.0]"/>
   <arg name="parallel_every_s" default="5.0"/>
+  <arg name="sweep_angles_deg" default="[45.0, 135.0]"/>
+  <!-- processing: refit the state from the angles of the last fit_window_s seconds every
+       refit_every_s (default: in sweep mode only); a state older than max_state_age_s gives
+       plain depth flagged not descattered -->
+  <arg name="fit_window_s" default="$(eval 12.0 if arg('mode') == 'sweep' else 0.0)"/>
+  <arg name="refit_every_s" default="5.0"/>
+  <arg name="max_state_age_s" default="60.0"/>
   <arg name="fmod_hz" default="80000000.0"/>
   <arg name="integration_time_us" default="300.0"/>
   <!-- capture rate limit [Hz]; 0 = as fast as the devices go -->
@@ -113,6 +122,7 @@
       <param name="calibration_file" value="$(arg calibration)"/>
       <param name="mode" value="$(arg mode)"/>
       <rosparam param="angles_deg" subst_value="true">$(arg angles_deg)</rosparam>
+      <rosparam param="sweep_angles_deg" subst_value="true">$(arg sweep_angles_deg)</rosparam>
       <param name="parallel_every_s" value="$(arg parallel_every_s)"/>
       <param name="fmod_hz" value="$(arg fmod_hz)"/>
       <param name="integration_time_us" value="$(arg integration_time_us)"/>
@@ -131,6 +141,9 @@
       <param name="calibration_file" value="$(arg calibration)"/>
       <param name="processing_file" value="$(arg processing)"/>
       <param name="publish_without_state" value="$(arg publish_without_state)"/>
+      <param name="fit_window_s" value="$(arg fit_window_s)"/>
+      <param name="refit_every_s" value="$(arg refit_every_s)"/>
+      <param name="max_state_age_s" value="$(arg max_state_age_s)"/>
     </node>
 
     <!-- cloud_node reads depth/points and writes points_filtered (both relative) -->

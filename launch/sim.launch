@@ -18,10 +18,15 @@
   <arg name="binning" default="1"/>
   <arg name="seed" default="0"/>
   <arg name="time_scale" default="20"/>
-  <!-- acquisition mode (pair, continuous, list), angles, parallel refresh period [s] -->
+  <!-- acquisition mode (pair, continuous, sweep, list), angles, parallel refresh period
+       [s], sweep ends [deg] -->
   <arg name="mode" default="pair"/>
   <arg name="angles_deg" default="[90.0, 0.0]"/>
   <arg name="parallel_every_s" default="5.0"/>
+  <arg name="sweep_angles_deg" default="[45.0, 135.0]"/>
+  <!-- processing: state refit window in sweep mode [s], maximum state age [s] -->
+  <arg name="fit_window_s" default="$(eval 12.0 if arg('mode') == 'sweep' else 0.0)"/>
+  <arg name="max_state_age_s" default="60.0"/>
   <!-- capture rate limit [Hz]; 0 = as fast as the emulated devices go -->
   <arg name="rate_hz" default="0.0"/>
   <!-- depth method (polarimetric or a baseline) -->
@@ -49,6 +54,9 @@
     <arg name="mode" value="$(arg mode)"/>
     <arg name="angles_deg" value="$(arg angles_deg)"/>
     <arg name="parallel_every_s" value="$(arg parallel_every_s)"/>
+    <arg name="sweep_angles_deg" value="$(arg sweep_angles_deg)"/>
+    <arg name="fit_window_s" value="$(arg fit_window_s)"/>
+    <arg name="max_state_age_s" value="$(arg max_state_age_s)"/>
     <arg name="rate_hz" value="$(arg rate_hz)"/>
     <arg name="method" value="$(arg method)"/>
     <arg name="cloud" value="$(arg cloud)"/>

@@ -16,6 +16,10 @@ uint64 seq_id
 # report it.
 float64 angle_commanded_deg
 float64 angle_measured_deg
+# The stage turned while this capture was exposed: angle_measured_deg is then the stage's
+# position reports interpolated to the middle of the exposure (angle_commanded_deg is the
+# target of the move).
+bool moving
 # Stage reading [deg] at which the detector polarizer is parallel to the source.
 float64 stage_zero_deg
 

@@ -4,7 +4,10 @@ A thin rospy shell over :mod:`politof_node.devices.rig` (no ROS inside): the rig
 devices by URL (``sim://`` for the emulators, one shared simulated world; the hardware URLs
 otherwise: the code path is the same), homes the stage, configures the sensor and runs the
 capture schedule of ``mode`` (``pair``, ``list``, ``continuous``, ``idle``) in a thread,
-recovering from unplugs without a restart of the node; this node publishes each capture,
+recovering from unplugs without a restart of the node (a stage lost in ``continuous`` or
+``sweep`` mode does not stop the frames: they go on at the angle the polarizer was left at,
+the measured angle NaN, while the stage is reopened and re-homed; /diagnostics says so, with
+the time it has been lost); this node publishes each capture,
 serves the services and reports the rig's state on /diagnostics.
 
 Parameters (private, ``~name``):
@@ -20,9 +23,15 @@ Parameters (private, ``~name``):
   ``sensor_frame_rate_hz`` (float, 30)   sensor frame rate [Hz] (continuous streaming rate)
   ``binning`` (int, 1)                   1, 2, 4 or 8: 640x480 / binning images
   ``output_mode`` (str, 'raw_a')         'raw_a' or 'raw_b' (the estimator needs the offset)
-  ``mode`` (str, 'pair')                 'pair', 'continuous', 'list' or 'idle'
+  ``mode`` (str, 'pair')                 'pair', 'continuous', 'sweep', 'list' or 'idle'
+                                         (continuous and sweep stream during stage moves,
+                                         each frame with its interpolated angle)
   ``angles_deg`` (list, [90, 0])         polarizer angles relative to the source [deg];
                                          continuous mode: [cross, parallel]
+  ``sweep_angles_deg`` (list, [45, 135]) sweep mode: the stage turns between these two
+                                         angles without stopping [deg]
+  ``stream_without_stage`` (bool, true)  continuous/sweep: keep streaming at the last angle
+                                         while the stage is lost
   ``parallel_every_s`` (float, 5.0)      continuous mode: parallel refresh period [s]
   ``settle_s`` (float, 0.05)             wait after a move before capturing [s]
   ``angle_tolerance_deg`` (float, 0.2)   a measured polarizer angle further than this from
@@ -86,7 +95,7 @@ from ..devices import mlx75027 as mlx
 from ..devices.errors import DeviceError
 from ..devices.mlx75027 import OutputMode
 from ..devices.registry import is_emulated
-from ..devices.rig import Acquisition, Devices, RigConfig, Shot
+from ..devices.rig import STREAMING_MODES, Acquisition, Devices, RigConfig, Shot
 from .conversions import OPTICAL_FROM_LINK_QUATERNION, camera_info_from_yaml
 from .diagnostics import ERROR, OK, WARN, RateMeter, start_updater
 from .params import config_from_params
@@ -217,7 +226,7 @@ class DriverNode:
                      saturation_dn=self.cfg.saturation_dn, camera_info=self.camera_info(W, H),
                      source_offset_m=self._source_offset,
                      ambient_count=shot.ambient_count,
-                     ambient_stamp=self._ros_time(shot.ambient_time))
+                     ambient_stamp=self._ros_time(shot.ambient_time), moving=shot.moving)
         self.seq_id += 1
         return m
 
@@ -355,14 +364,25 @@ class DriverNode:
     def _expected_rate(self) -> float:
         if self.cfg.expected_rate_hz > 0:
             return self.cfg.expected_rate_hz
-        if self.cfg.mode == "continuous":
+        if self.cfg.mode in STREAMING_MODES:
             return self.cfg.sensor_frame_rate_hz
         return 0.0
+
+    def _stage_lost_s(self) -> float:
+        """How long the stage has been lost [s] (NaN: it is not)."""
+        t = self.dev.stage_lost_since
+        return time.monotonic() - t if math.isfinite(t) else math.nan
 
     def _diag_capture(self, stat):
         r = self.rate.rate_hz()
         exp = self._expected_rate()
-        if not self.dev.ok:
+        lost = self._stage_lost_s()
+        if not self.dev.ok and self.dev.sensor_ok and self.cfg.mode in STREAMING_MODES \
+                and self.cfg.stream_without_stage:
+            stat.summary(WARN, f"degraded: stage lost for {lost:.0f} s, frames at the last "
+                               f"angle ({self.acq.resting[0] if self.acq.resting else math.nan:.1f}"
+                               f" deg), rate {r:.1f} Hz")
+        elif not self.dev.ok:
             down = [f"{name} {err}" for name, err in (("stage", self.dev.stage_error),
                                                        ("sensor", self.dev.sensor_error)) if err]
             stat.summary(ERROR, "devices unavailable: " + "; ".join(down))
@@ -375,6 +395,7 @@ class DriverNode:
         else:
             stat.summary(OK, f"capturing ({self.cfg.mode})")
         stat.add("mode", self.cfg.mode)
+        stat.add("stage lost for [s]", f"{lost:.1f}")
         stat.add("rate [Hz]", f"{r:.2f}")
         stat.add("expected rate [Hz]", f"{exp:.2f}")
         stat.add("captures", str(self.rate.total))
@@ -404,14 +425,18 @@ class DriverNode:
 
     def _diag_stage(self, stat):
         st = self.dev.stage
+        lost = self._stage_lost_s()
         if self.dev.stage_error:
-            stat.summary(ERROR, f"stage: {self.dev.stage_error}")
+            what = " (re-homing)" if self.dev.rehoming else ""
+            stat.summary(ERROR, f"stage lost for {lost:.0f} s{what}: {self.dev.stage_error}")
         else:
             stat.summary(OK, "stage ready")
         stat.add("url", self.cfg.stage_url)
         stat.add("angle commanded [deg]", f"{self.dev.angle_commanded:.3f}")
         stat.add("angle measured [deg]", f"{self.dev.angle_measured:.3f}")
         stat.add("reconnects", str(self.dev.stage_reconnects))
+        stat.add("lost for [s]", f"{lost:.1f}")
+        stat.add("re-homing", str(self.dev.rehoming))
         if st is not None and not self.dev.stage_error:
             try:
                 s = st.status(fresh=False)

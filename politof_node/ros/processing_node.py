@@ -25,7 +25,19 @@ Parameters (private, ``~name``):
   ``calibration`` (dict, {})             calibration keys overriding the file's
   ``settings`` (dict, {})                settings keys overriding the file's
   ``angle_tolerance_deg`` (float, 1.0)   |angle - 0| or |angle - 90| (mod 180) to count as
-                                         parallel / cross; other angles are malformed
+                                         parallel / cross
+  ``any_angle`` (bool, true)             frames at any other angle (taken while the stage
+                                         turns, or in sweep mode), and parallel frames, are
+                                         descattered as the cross frame they stand for (the
+                                         state's polarized part removed for their angle);
+                                         false: other angles are malformed
+  ``polarized_smoothing_px`` (int, 5)    box smoothing of the polarized part [px] (0: none)
+  ``fit_window_s`` (float, 0.0)          > 0: the state is also refitted from the frames of
+                                         the last this many seconds at three or more angles
+                                         (the sweep mode's refresh); 0: pairs only
+  ``refit_every_s`` (float, 5.0)         period of that refit [s]
+  ``max_state_age_s`` (float, 60.0)      a state older than this is not used: plain depth,
+                                         flagged no_sigma, and /diagnostics warns
   ``max_pair_gap_s`` (float, 60.0)       parallel and cross frames further apart [s] are
                                          not paired
   ``publish_without_state`` (bool, false) publish plain cross-polarized depth before the
@@ -132,6 +144,11 @@ class ProcessingNodeConfig:
     settings: dict = field(default_factory=dict)
     robust: dict = field(default_factory=dict)
     angle_tolerance_deg: float = 1.0
+    any_angle: bool = True
+    polarized_smoothing_px: int = 5
+    fit_window_s: float = 0.0
+    refit_every_s: float = 5.0
+    max_state_age_s: float = 60.0
     max_pair_gap_s: float = 60.0
     publish_without_state: bool = False
     state_lag_s: float = 0.1
@@ -229,6 +246,8 @@ class ProcessingNode:
         self.updater.setHardwareID(f"politof processing ({cfg.method})")
         self.updater.add("processing", self._diag_processing)
         self.updater.add("malformed messages", self._diag_malformed)
+        self.updater.add("scattering state", self._diag_state)
+        self._last_out = None            # (stamp, descattered, state age, angle, moving)
 
         import queue
         self._outq: "queue.Queue" = queue.Queue(maxsize=1)
@@ -248,7 +267,10 @@ class ProcessingNode:
         c = self.cfg
         return ProcessingCore(calib if calib is not None else self.core.calib, settings,
                               method, c.max_pair_gap_s, c.publish_without_state, c.state_lag_s,
-                              self._state_executor, c.robust)
+                              self._state_executor, c.robust, any_angle=c.any_angle,
+                              polarized_smoothing_px=c.polarized_smoothing_px,
+                              fit_window_s=c.fit_window_s, refit_every_s=c.refit_every_s,
+                              max_state_age_s=c.max_state_age_s)
 
     # -- live tuning (dynamic_reconfigure) ---------------------------------------------------
     def start_reconfigure(self) -> None:
@@ -296,14 +318,16 @@ class ProcessingNode:
         from .taps import classify, polarizer_angle
         self.rate_in.tick()
         self.latency_in.add((rospy.Time.now() - msg.header.stamp).to_sec())
-        kind = classify(msg, self.cfg.angle_tolerance_deg)
+        kind = classify(msg, self.cfg.angle_tolerance_deg, self.cfg.any_angle)
         if kind is None:
             self.malformed.inc("unknown_angle")
             self.last_error = (f"unknown_angle: polarizer angle {polarizer_angle(msg)} deg is "
-                               f"neither parallel (0) nor cross (90) within "
-                               f"{self.cfg.angle_tolerance_deg} deg")
+                               + ("not a finite number" if self.cfg.any_angle else
+                                  f"neither parallel (0) nor cross (90) within "
+                                  f"{self.cfg.angle_tolerance_deg} deg"))
             return
-        self.slots.put(kind, (msg, rospy.get_time()))
+        # frames at other angles are descattered like cross frames: the newest of either wins
+        self.slots.put("parallel" if kind == "parallel" else "cross", (msg, rospy.get_time()))
 
     # -- what is listened to ---------------------------------------------------------------
     def wants(self) -> Set[str]:
@@ -336,7 +360,7 @@ class ProcessingNode:
             times = [msg.header.stamp.to_sec(), t_cb, rospy.get_time()] if self._timing else None
             t0 = time.monotonic()
             try:
-                frame = decode_taps(msg, self.cfg.angle_tolerance_deg)
+                frame = decode_taps(msg, self.cfg.angle_tolerance_deg, self.cfg.any_angle)
             except MalformedTaps as e:
                 self.malformed.inc(e.reason)
                 self.last_error = f"{e.reason}: {e}"
@@ -471,6 +495,8 @@ class ProcessingNode:
             if key in im and n.get(topic):
                 self.pub[topic].publish(image_msg(im[key], enc, h))
         self.rate_depth.tick()
+        self._last_out = (h.stamp.to_sec(), o.descattered, o.state_age_s, o.frame.angle_deg,
+                          o.frame.moving)
         self.latency.add(self._latency_now(h))
         if times is not None and len(times) == 5:
             times[0] = h.stamp.to_sec()                  # a held cross frame's own stamp
@@ -537,6 +563,33 @@ class ProcessingNode:
             stat.add("sigma [1/rad]", f"{st.sigma:.5f}")
             stat.add("state valid fraction", f"{st.valid_fraction:.3f}")
             stat.add("state stamp", f"{st.stamp:.6f}")
+        return stat
+
+    def _diag_state(self, stat):
+        """The degraded modes: the state's age against ``max_state_age_s``, and whether the
+        newest depth was descattered."""
+        import rospy
+        c, st, last = self.cfg, self.core.state, self._last_out
+        age = self.core.state_age(rospy.get_time()) if st is not None else math.nan
+        if st is None:
+            stat.summary(WARN, "no scattering state yet")
+        elif age > c.max_state_age_s:
+            stat.summary(WARN, f"state {age:.0f} s old, older than max_state_age_s "
+                               f"{c.max_state_age_s:g} s: depth is plain cross-polarized ToF, "
+                               f"not descattered")
+        elif age > 3 * max(c.refit_every_s, 5.0):
+            stat.summary(OK, f"descattering with the last state ({age:.0f} s old, no refresh "
+                             f"since: is the stage lost?)")
+        else:
+            stat.summary(OK, f"state {age:.1f} s old")
+        stat.add("state age [s]", f"{age:.2f}")
+        stat.add("max state age [s]", f"{c.max_state_age_s:g}")
+        stat.add("last depth descattered", str(last[1]) if last else "")
+        stat.add("last depth state age [s]", f"{last[2]:.2f}" if last else "")
+        stat.add("last depth angle [deg]", f"{last[3]:.2f}" if last else "")
+        stat.add("last depth while moving", str(last[4]) if last else "")
+        for k in ("angled_out", "angled_dropped", "window_fits", "not_descattered"):
+            stat.add(k, str(self.core.counts.get(k, 0)))
         return stat
 
     def _diag_malformed(self, stat):

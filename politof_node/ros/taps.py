@@ -47,13 +47,14 @@ def taps_msg(taps: np.ndarray, ambient: np.ndarray, header: Header, *, seq_id: i
              programmed_shifts_deg: Optional[Sequence[float]] = None,
              temperature_c: float = math.nan, saturation_dn: float = 4095.0,
              encoding: str = "mono16", ambient_count: int = 1,
-             ambient_stamp=None) -> PolarTaps:
+             ambient_stamp=None, moving: bool = False) -> PolarTaps:
     """A PolarTaps message from taps (P, H, W) and ambient (H, W), raw DN (made uint16).
 
     ``ambient`` is the *sum* of ``ambient_count`` illumination-off frames (1: one frame).
     Values must be integers in [0, 65535] for the 16-bit images to be lossless; they are
     rounded and clipped, which changes nothing for a real sensor's counts.
-    ``ambient_stamp`` (rospy.Time) defaults to the header's stamp.
+    ``ambient_stamp`` (rospy.Time) defaults to the header's stamp; ``moving``: the stage
+    turned during the exposure.
     """
     t = np.asarray(taps)
     if t.dtype != np.uint16:
@@ -68,6 +69,7 @@ def taps_msg(taps: np.ndarray, ambient: np.ndarray, header: Header, *, seq_id: i
     m.seq_id = int(seq_id)
     m.angle_commanded_deg = float(angle_commanded_deg)
     m.angle_measured_deg = float(angle_measured_deg)
+    m.moving = bool(moving)
     m.stage_zero_deg = float(stage_zero_deg)
     m.fmod_hz = float(fmod_hz)
     m.integration_time_s = float(integration_time_s)
@@ -101,10 +103,14 @@ def polarizer_angle(msg: PolarTaps) -> float:
     return float(a) if math.isfinite(a) else float(msg.angle_commanded_deg)
 
 
-def classify(msg: PolarTaps, tol_deg: float = ANGLE_TOLERANCE_DEG) -> Optional[str]:
-    """'parallel', 'cross' or None (an angle the estimator has no use for)."""
+def classify(msg: PolarTaps, tol_deg: float = ANGLE_TOLERANCE_DEG,
+             any_angle: bool = False) -> Optional[str]:
+    """'parallel', 'cross', with ``any_angle`` 'angled' for any other finite angle, or None
+    (an angle the estimator has no use for)."""
     a = polarizer_angle(msg)
-    return angle_kind(a, tol_deg) if math.isfinite(a) else None
+    if not math.isfinite(a):
+        return None
+    return angle_kind(a, tol_deg) or ("angled" if any_angle else None)
 
 
 def tap_order_from_shifts(shifts_deg: Sequence[float]) -> list:
@@ -127,8 +133,10 @@ def tap_order_from_shifts(shifts_deg: Sequence[float]) -> list:
     return order
 
 
-def decode_taps(msg: PolarTaps, tol_deg: float = ANGLE_TOLERANCE_DEG) -> DecodedTaps:
-    """Check a PolarTaps message and return its arrays (zero-copy views) and metadata."""
+def decode_taps(msg: PolarTaps, tol_deg: float = ANGLE_TOLERANCE_DEG,
+                any_angle: bool = False) -> DecodedTaps:
+    """Check a PolarTaps message and return its arrays (zero-copy views) and metadata
+    (``any_angle``: a frame at any finite angle is kind 'angled', not malformed)."""
     if len(msg.taps) != 4:
         raise MalformedTaps("missing_taps", f"{len(msg.taps)} tap images; need 4")
     if len(msg.phase_shifts_deg) != len(msg.taps):
@@ -171,10 +179,11 @@ def decode_taps(msg: PolarTaps, tol_deg: float = ANGLE_TOLERANCE_DEG) -> Decoded
     if not np.all(np.isfinite(b)):
         raise MalformedTaps("source_offset", f"source_offset {b.tolist()}")
     angle = polarizer_angle(msg)
-    kind = angle_kind(angle, tol_deg) if math.isfinite(angle) else None
+    kind = classify(msg, tol_deg, any_angle)
     if kind is None:
-        raise MalformedTaps("unknown_angle", f"polarizer angle {angle} deg is neither "
-                                             f"parallel (0) nor cross (90) within {tol_deg} deg")
+        raise MalformedTaps("unknown_angle", f"polarizer angle {angle} deg is "
+                            + ("not a finite number" if any_angle else
+                               f"neither parallel (0) nor cross (90) within {tol_deg} deg"))
     return DecodedTaps(stamp=msg.header.stamp.to_sec(), seq_id=int(msg.seq_id), kind=kind,
                        angle_deg=angle, taps=np.stack(taps),
                        ambient=(ambient if msg.ambient_count == 1 else
@@ -182,7 +191,7 @@ def decode_taps(msg: PolarTaps, tol_deg: float = ANGLE_TOLERANCE_DEG) -> Decoded
                        tap_order=order,
                        fmod_hz=float(msg.fmod_hz), K=K, dist=dist, light_offset_m=b,
                        saturation_dn=float(msg.saturation_dn), header=msg.header,
-                       camera_info=ci)
+                       camera_info=ci, moving=bool(msg.moving))
 
 
 def capture_msgs(cap, stamp, frame_id: str = "camera_optical_frame", seq_id: int = 0,

@@ -35,7 +35,7 @@ def _damaged(good):
     m.taps = []
     out.append(("missing_taps", m))
     m = copy.deepcopy(good)
-    m.angle_commanded_deg = m.angle_measured_deg = 45.0
+    m.angle_commanded_deg = m.angle_measured_deg = float("nan")
     out.append(("unknown_angle", m))
     m = copy.deepcopy(good)
     m.taps[1] = image_msg(np.zeros((10, 12), np.uint16), "mono16", m.header)
@@ -101,8 +101,8 @@ def test_unknown_angle_is_named_in_the_last_field(master):
         pub = rospy.Publisher(f"/{ns}/taps", PolarTaps, queue_size=5)
         assert wait_connections(pub, 1, 60), launch.output()[-2000:]
         m = capture_msgs(world.capture(), rospy.Time.now())[0]
-        m.angle_commanded_deg = m.angle_measured_deg = 45.0
-        pub.publish(m)
+        m.angle_commanded_deg = m.angle_measured_deg = float("nan")    # any finite angle is
+        pub.publish(m)                                                  # usable
 
         def counted(msg):
             v = diagnostic_values(msg, f"{ns}/processing: malformed messages")
@@ -110,5 +110,5 @@ def test_unknown_angle_is_named_in_the_last_field(master):
         last = diag.wait_for(counted, timeout=20)
         assert last is not None, launch.output()[-2000:]
         v = diagnostic_values(last, f"{ns}/processing: malformed messages")
-        assert v["last"].startswith("unknown_angle: polarizer angle 45.0 deg"), v["last"]
+        assert v["last"].startswith("unknown_angle: polarizer angle nan deg"), v["last"]
     diag.close()
