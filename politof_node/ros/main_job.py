@@ -4,8 +4,16 @@ Starts a private roscore, ``sim.launch`` (driver with the emulated K10CR1 and ML
 simulated world, processing, cloud filter) and ``record.launch`` (a bag of the raw topics),
 listens to the outputs for ``--seconds``, stops everything and writes to ``--out``:
 
-- ``summary.md`` / ``summary.json``: depth accuracy of the live depth against the
-  simulator's ground truth (RMSE, relative error, coverage; median over the sampled frames),
+By default it runs the robot's schedule: ``continuous`` mode at the real stage speed
+(``--time-scale 1``: a move to parallel and back takes 2 x 9 s, during which frames keep
+coming with their interpolated angles) with a parallel refresh every 30 s; ``--mode sweep``
+turns the stage without stopping and refits the state from the angles seen.
+
+- ``summary.md`` / ``summary.json``: the depth rate and the longest gap between consecutive
+  depth frames (on arrival and by header stamp), depth accuracy of the live depth against the
+  simulator's ground truth split by the polarizer angle of each frame (from the driver's
+  joint_states, which carry each capture's header) and by whether the stage was moving, and
+  overall (RMSE, relative error, coverage; median over the sampled frames),
   next to the core evaluation of the same world (``run_method`` on a capture of it: the
   estimator and plain cross-polarized ToF), rates (taps, depth, filtered cloud), processing
   latency, the scattering state over time, and the list of files;
@@ -41,6 +49,63 @@ def _harness():
     return harness
 
 
+#: polarizer angle classes of the accuracy table: (label, |angle - 90| mod 180 bounds [deg])
+ANGLE_CLASSES = (("cross (90 +- 1 deg)", 0.0, 1.0), ("75-105 deg", 1.0, 15.0),
+                 ("45-75, 105-135 deg", 15.0, 45.0), ("0-45, 135-180 deg", 45.0, 90.01))
+
+
+def angle_class(angle_deg: float) -> str:
+    """The :data:`ANGLE_CLASSES` label of a polarizer angle."""
+    off = abs((float(angle_deg) - 90.0 + 90.0) % 180.0 - 90.0)
+    for label, lo, hi in ANGLE_CLASSES:
+        if lo <= off < hi:
+            return label
+    return "unknown"
+
+
+def longest_gap_s(times, t0: float, t1: float) -> float:
+    """The longest interval between consecutive times within [t0, t1] [s] (including from
+    t0 to the first and from the last to t1; t1 - t0 without any)."""
+    t = np.sort(np.asarray([x for x in times if t0 <= x <= t1], np.float64))
+    return float(np.max(np.diff(np.concatenate([[t0], t, [t1]]))))
+
+
+class _Scorer:
+    """Scores sampled depth frames against ground truth in a thread of its own, so that no
+    frame is held longer than its scoring: (stamp, metrics) per frame."""
+
+    def __init__(self, gt):
+        import queue
+        self.gt = gt
+        self.q: "queue.Queue" = queue.Queue(maxsize=8)
+        self.results: List = []
+        self.dropped = 0
+        self._t = threading.Thread(target=self._run, daemon=True)
+        self._t.start()
+
+    def put(self, m) -> None:
+        import queue
+        try:
+            self.q.put_nowait(m)
+        except queue.Full:
+            self.dropped += 1
+
+    def _run(self) -> None:
+        from ..evaluate import depth_metrics
+        from .conversions import image_array
+        while True:
+            m = self.q.get()
+            if m is None:
+                return
+            self.results.append((m.header.stamp.to_sec(),
+                                 depth_metrics(image_array(m).astype(np.float64), self.gt)))
+
+    def close(self) -> List:
+        self.q.put(None)
+        self._t.join(60)
+        return list(self.results)
+
+
 class _Listener:
     """Keeps what the summary needs without holding every VGA frame: arrival times, the
     newest message, and every ``keep_every``-th message."""
@@ -54,6 +119,7 @@ class _Listener:
         self.keep_every = keep_every
         self.keep_max = keep_max
         self.keep_period_s = 0.0
+        self.on_kept = None             # instead of keeping: hand the message over
         self._last_kept = -1e18
         self._lock = threading.Lock()
         from .conversions import RECV_BUFF_SIZE
@@ -68,7 +134,10 @@ class _Listener:
             self.last = m
             due = (self.keep_every and (len(self.times) - 1) % self.keep_every == 0) or \
                 (self.keep_period_s and self.times[-1] - self._last_kept >= self.keep_period_s)
-            if due and len(self.kept) < self.keep_max:
+            if due and self.on_kept is not None:
+                self.on_kept(m)
+                self._last_kept = self.times[-1]
+            elif due and len(self.kept) < self.keep_max:
                 self.kept.append(m)
                 self._last_kept = self.times[-1]
 
@@ -166,7 +235,7 @@ def _rviz_screenshot(master, out: Path, wait_s: float) -> Optional[subprocess.Po
 def run(args) -> dict:
     import rospy
     from diagnostic_msgs.msg import DiagnosticArray
-    from sensor_msgs.msg import Image, PointCloud2
+    from sensor_msgs.msg import Image, JointState, PointCloud2
     from politof_node.msg import ScatteringState
     from ..config import load_calibration, load_settings
     from ..evaluate import depth_metrics
@@ -186,10 +255,21 @@ def run(args) -> dict:
     h.init_test_node(master, "politof_main_job")
     launches = []
     res: Dict = dict(scene=args.scene, fog=args.fog, width=W, height=H, mode=args.mode,
-                     seconds=args.seconds, method=args.method)
+                     seconds=args.seconds, method=args.method, time_scale=args.time_scale,
+                     parallel_every_s=args.parallel_every_s, record=args.record)
+    world = World.from_params(scene=args.scene, fog=args.fog, width=W, height=H, seed=0)
+    gt = world.depth_gt
+    scorer = _Scorer(gt)
     try:
         L_depth = _Listener("/camera/depth/image", Image)
         L_depth.keep_period_s = args.sample_period_s
+        L_depth.on_kept = scorer.put
+        angles: Dict[float, float] = {}          # capture stamp -> polarizer angle [deg]
+
+        def on_joint(m):
+            if m.position:
+                angles[m.header.stamp.to_sec()] = float(np.degrees(m.position[0]))
+        rospy.Subscriber("/camera/joint_states", JointState, on_joint, queue_size=100)
         L_points = _Listener("/camera/depth/points", PointCloud2)
         L_filt = _Listener("/camera/points_filtered", PointCloud2)
         L_state = _Listener("/camera/scattering_state", ScatteringState, keep_every=1,
@@ -202,22 +282,26 @@ def run(args) -> dict:
                                      _level=int(s.level if not isinstance(s.level, bytes)
                                                 else s.level[0]), _message=s.message)
         rospy.Subscriber("/diagnostics", DiagnosticArray, on_diag, queue_size=50)
-        rec = h.Launch(master, "record.launch", ns="camera", bag=str(bag)).start()
-        launches.append(rec)
-        time.sleep(1.0)
+        if args.record:
+            rec = h.Launch(master, "record.launch", ns="camera", bag=str(bag)).start()
+            launches.append(rec)
+            time.sleep(1.0)
         system = h.Launch(master, "sim.launch", ns="camera", scene=args.scene, fog=args.fog,
                           binning=args.binning, mode=args.mode, method=args.method,
-                          parallel_every_s=args.parallel_every_s).start()
+                          parallel_every_s=args.parallel_every_s,
+                          time_scale=args.time_scale).start()
         launches.append(system)
         print(f"[main job] sim.launch {W}x{H}, {args.fog} fog, scene {args.scene}, "
-              f"{args.mode} mode; waiting for the first depth image ...", flush=True)
+              f"{args.mode} mode, stage time_scale {args.time_scale:g}; waiting for the "
+              f"first depth image ...", flush=True)
         deadline = time.monotonic() + 180
         while not L_depth.times:
             if time.monotonic() > deadline or not system.alive():
                 raise RuntimeError("no depth from sim.launch:\n" + system.output()[-3000:])
             time.sleep(0.2)
         t0 = time.time()
-        print(f"[main job] running for {args.seconds:g} s (recording {bag.name}) ...",
+        print(f"[main job] running for {args.seconds:g} s"
+              + (f" (recording {bag.name})" if args.record else " (not recording)") + " ...",
               flush=True)
         rv = _rviz_screenshot(master, out, min(args.seconds, 25)) if args.rviz else None
         while time.time() - t0 < args.seconds:
@@ -231,21 +315,33 @@ def run(args) -> dict:
             except subprocess.TimeoutExpired:
                 h._end_group(rv)
         last_depth, last_points, last_filt = L_depth.last, L_points.last, L_filt.last
-        kept = list(L_depth.kept)
         states = list(L_state.kept)
         res["rates_hz"] = dict(depth=L_depth.rate_hz(t0, t1), points=L_points.rate_hz(t0, t1),
                                filtered_cloud=L_filt.rate_hz(t0, t1),
                                scattering_state=L_state.rate_hz(t0, t1))
         res["diagnostics"] = diags
+        res["longest_gap_ms"] = 1000 * longest_gap_s(L_depth.times, t0, t1)
+        st = [s for s, t in zip(L_depth.stamps, L_depth.times) if t0 <= t <= t1]
+        res["longest_stamp_gap_ms"] = (1000 * float(np.max(np.diff(st))) if len(st) > 1
+                                       else float("nan"))
+        res["depth_frames_in_run"] = len(st)
+        res["depth_angles"] = [angles.get(s, float("nan")) for s in st]
     finally:
         for L in reversed(launches):
             L.stop()
         master.stop()
 
     # -- accuracy against ground truth and the core evaluation of the same world ----------
-    world = World.from_params(scene=args.scene, fog=args.fog, width=W, height=H, seed=0)
-    gt = world.depth_gt
-    live = [depth_metrics(image_array(m).astype(np.float64), gt) for m in kept]
+    scored = scorer.close()
+    live = [m for _, m in scored]
+    by_class: Dict[str, List] = {}
+    for stamp, m in scored:
+        a = angles.get(stamp, float("nan"))
+        by_class.setdefault(angle_class(a) if np.isfinite(a) else "unknown", []).append(m)
+    counts: Dict[str, int] = {}
+    for a in res.pop("depth_angles", []):
+        k = angle_class(a) if np.isfinite(a) else "unknown"
+        counts[k] = counts.get(k, 0) + 1
     cal, st = load_calibration(), load_settings()
     core = {name: [] for name in ("polarimetric", "cross")}
     for _ in range(2):
@@ -265,6 +361,12 @@ def run(args) -> dict:
                                         for k in ("rmse_cm", "rel_error", "std_cm",
                                                   "coverage")},
     }
+    res["accuracy_by_angle"] = {
+        k: dict({q: med(v, q) for q in ("rmse_cm", "rel_error", "std_cm", "coverage")},
+                scored=len(v), frames=counts.get(k, 0))
+        for k, v in sorted(by_class.items())}
+    res["depth_frames_by_angle"] = counts
+    res["scoring_dropped"] = scorer.dropped
     res["frames_scored"] = len(live)
     res["depth_frames_received"] = len(L_depth.times)
     sig = [s.sigma for s in states]
@@ -277,7 +379,7 @@ def run(args) -> dict:
                                    float("nan"))
 
     # -- pictures ---------------------------------------------------------------------------
-    files = [bag.name]
+    files = [bag.name] if bag.exists() else []
     if last_depth is not None:
         depth_color_figure(image_array(last_depth), gt, out / "depth_color.png",
                            f"scene {args.scene}, {args.fog} fog, live depth via ROS")
@@ -319,7 +421,21 @@ def summary_markdown(res: dict) -> str:
         return "?"
     lines = [f"# politof system run: scene {res['scene']}, {res['fog']} fog, "
              f"{res['width']}x{res['height']}, {res['mode']} mode, {res['seconds']:g} s", "",
-             "## Depth accuracy against the simulator's ground truth", "",
+             f"Stage time_scale {res['time_scale']:g} (1: the real K10CR1's speed), parallel "
+             f"refresh every {res['parallel_every_s']:g} s (continuous mode), "
+             f"{'rosbag recording' if res['record'] else 'no rosbag recording'}.", "",
+             "## Depth without gaps", "",
+             f"- depth/image received: {res['rates_hz']['depth']:.2f} Hz "
+             f"({res['depth_frames_in_run']} frames)",
+             f"- longest gap between depth frames: {res['longest_gap_ms']:.0f} ms on arrival, "
+             f"{res['longest_stamp_gap_ms']:.0f} ms between capture stamps", "",
+             "Accuracy by the polarizer angle of the frame (joint_states of its capture):", "",
+             "| angle | depth frames | scored | RMSE [cm] | rel. error | coverage |",
+             "|---|---|---|---|---|---|"]
+    for name, m in res.get("accuracy_by_angle", {}).items():
+        lines.append(f"| {name} | {m['frames']} | {m['scored']} | {m['rmse_cm']:.2f} | "
+                     f"{m['rel_error']:.4f} | {100 * m['coverage']:.1f} % |")
+    lines += ["", "## Depth accuracy against the simulator's ground truth", "",
              "| | RMSE [cm] | rel. error | std [cm] | coverage |", "|---|---|---|---|---|"]
     for name, m in res["accuracy"].items():
         lines.append(f"| {name} | {m['rmse_cm']:.2f} | {m['rel_error']:.4f} | "
@@ -363,10 +479,15 @@ def main(argv=None) -> int:
     p.add_argument("--fog", default="thick")
     p.add_argument("--binning", type=int, default=1, choices=(1, 2, 4, 8),
                    help="1: 640x480; 4: 160x120")
-    p.add_argument("--mode", default="pair", choices=("pair", "continuous"),
-                   help="pair: alternate cross and parallel (a bag of ~4 MB/s at 640x480); "
-                        "continuous: cross frames at the sensor rate (~40 MB/s)")
-    p.add_argument("--parallel-every-s", type=float, default=5.0)
+    p.add_argument("--mode", default="continuous", choices=("pair", "continuous", "sweep"),
+                   help="continuous: frames at the sensor rate, a parallel refresh every "
+                        "--parallel-every-s (~40 MB/s of bag at 640x480); sweep: the stage "
+                        "turns without stopping; pair: alternate cross and parallel")
+    p.add_argument("--parallel-every-s", type=float, default=30.0)
+    p.add_argument("--time-scale", type=float, default=1.0,
+                   help="emulated stage speed-up (1: the real K10CR1, 10 deg/s)")
+    p.add_argument("--no-record", dest="record", action="store_false",
+                   help="no rosbag (long runs: the bag grows by ~10-40 MB/s)")
     p.add_argument("--method", default="polarimetric")
     p.add_argument("--sample-period-s", type=float, default=1.0,
                    help="score a depth frame against ground truth at most this often [s]")

@@ -426,7 +426,9 @@ class ProcessingNode:
                 if isinstance(o, StateOutput):
                     self._publish_state(o)
                 elif isinstance(o, CrossOutput):
-                    self._publish_cross(o, times)
+                    # each output its own timeline (a parallel frame can give a held cross
+                    # frame's depth and its own)
+                    self._publish_cross(o, None if times is None else list(times))
         except Exception as e:  # e.g. publishing while shutting down
             self.malformed.inc("processing_error")
             self.last_error = f"publishing: {type(e).__name__}: {e}"
