@@ -27,8 +27,8 @@ The order of results depends only on the order of the frames, so the same frames
 give bit-identical outputs.
 
 Frames at other polarizer angles (``any_angle``; METHOD.md section 7). A frame of kind
-``'angled'`` (any angle, e.g. taken while the stage moves), and with ``any_angle`` a parallel
-frame too, is turned into the cross frame it stands for by removing the polarized part of
+``'angled'`` (any angle), and with ``any_angle`` a parallel frame and any frame taken while
+the stage moved (``moving``: never paired) too, is turned into the cross frame it stands for by removing the polarized part of
 the light for its angle (:func:`politof_node.estimator.angle.cross_equivalent`, step
 :meth:`ProcessingCore._as_cross`) and is then descattered as a cross frame; its confidence is
 multiplied by :func:`~politof_node.estimator.angle.angle_penalty`. The polarized part comes
@@ -406,7 +406,9 @@ class ProcessingCore:
         if self._pending is not None and f.stamp >= self._pending.effective:
             out.extend(self._adopt())
         out.extend(self._refresh_from_window(h, wants))
-        if f.kind == "angled":
+        if f.kind == "angled" or (f.moving and self.any_angle):
+            # a frame taken while the stage turned (its angle interpolated) is descattered
+            # but never paired: a state comes from frames taken at rest
             if self.any_angle:
                 out.extend(self._angled_output(h, wants))
             return out

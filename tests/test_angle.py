@@ -240,3 +240,20 @@ def test_max_state_age_gives_plain_cross_depth_flagged(clean_world):
     want45 = plain.process(decoded(cap, 2, 3.3, 4, kind="cross"), WANTS)[0].images["depth"]
     assert np.array_equal(o45[0].images["depth"], want45, equal_nan=True)
     assert core.counts["not_descattered"] == 2
+
+
+def test_a_frame_taken_while_moving_is_descattered_but_never_paired(clean_world):
+    import dataclasses
+    cap = clean_world.capture(angles_deg=(90.0, 0.0, 0.0))
+    cal, st = load_calibration(), load_settings()
+    core = ProcessingCore(cal, st, any_angle=True)
+    core.process(decoded(cap, 0, 1.0, 0), WANTS)
+    first = core.process(decoded(cap, 1, 1.1, 1), WANTS)
+    assert [type(o) for o in first] == [StateOutput, CrossOutput, CrossOutput]
+    passing = dataclasses.replace(decoded(cap, 2, 1.2, 2), moving=True)   # kind 'parallel'
+    outs = core.process(passing, WANTS)
+    assert [type(o) for o in outs] == [CrossOutput] and core.counts["pairs"] == 1
+    assert np.nanmax(np.abs(outs[0].images["depth"] - first[1].images["depth"])) < 1e-4
+    # the same frame at rest completes a pair with the held cross frame: a new state
+    again = core.process(decoded(cap, 2, 1.3, 3), WANTS)
+    assert isinstance(again[0], StateOutput) and core.counts["pairs"] == 2

@@ -70,6 +70,18 @@ def longest_gap_s(times, t0: float, t1: float) -> float:
     return float(np.max(np.diff(np.concatenate([[t0], t, [t1]]))))
 
 
+def _largest_gaps(timeline, n: int = 5):
+    """The ``n`` largest gaps between consecutive arrivals of a timeline (arrival, stamp,
+    angle): (gap [ms], arrival [s], angle before, angle after)."""
+    if len(timeline) < 2:
+        return []
+    arr = np.array([x[0] for x in timeline])
+    d = np.diff(arr)
+    idx = np.argsort(d)[::-1][:n]
+    return [(round(1000 * float(d[i]), 1), float(arr[i]), timeline[i][2], timeline[i + 1][2])
+            for i in idx]
+
+
 class _Scorer:
     """Scores sampled depth frames against ground truth in a thread of its own, so that no
     frame is held longer than its scoring: (stamp, metrics) per frame."""
@@ -321,11 +333,17 @@ def run(args) -> dict:
                                scattering_state=L_state.rate_hz(t0, t1))
         res["diagnostics"] = diags
         res["longest_gap_ms"] = 1000 * longest_gap_s(L_depth.times, t0, t1)
-        st = [s for s, t in zip(L_depth.stamps, L_depth.times) if t0 <= t <= t1]
+        pairs = [(s, t) for s, t in zip(L_depth.stamps, L_depth.times) if t0 <= t <= t1]
+        st = sorted(s for s, _ in pairs)
         res["longest_stamp_gap_ms"] = (1000 * float(np.max(np.diff(st))) if len(st) > 1
                                        else float("nan"))
         res["depth_frames_in_run"] = len(st)
         res["depth_angles"] = [angles.get(s, float("nan")) for s in st]
+        # the timeline of the run: (arrival - t0, stamp - first stamp, polarizer angle)
+        s0 = st[0] if st else 0.0
+        res["timeline"] = [(round(t - t0, 4), round(s - s0, 4),
+                            round(angles.get(s, float("nan")), 2)) for s, t in pairs]
+        res["largest_gaps"] = _largest_gaps(res["timeline"])
     finally:
         for L in reversed(launches):
             L.stop()
@@ -428,7 +446,10 @@ def summary_markdown(res: dict) -> str:
              f"- depth/image received: {res['rates_hz']['depth']:.2f} Hz "
              f"({res['depth_frames_in_run']} frames)",
              f"- longest gap between depth frames: {res['longest_gap_ms']:.0f} ms on arrival, "
-             f"{res['longest_stamp_gap_ms']:.0f} ms between capture stamps", "",
+             f"{res['longest_stamp_gap_ms']:.0f} ms between capture stamps",
+             "- largest gaps on arrival [ms] (at [s], polarizer angle before -> after): "
+             + ", ".join(f"{g:.0f} ({t:.1f} s, {a:.1f} -> {b:.1f})"
+                         for g, t, a, b in res.get("largest_gaps", [])), "",
              "Accuracy by the polarizer angle of the frame (joint_states of its capture):", "",
              "| angle | depth frames | scored | RMSE [cm] | rel. error | coverage |",
              "|---|---|---|---|---|---|"]
