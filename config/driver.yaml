@@ -18,5 +18,6 @@ source_offset_m: []          # light source in the optical frame [m]; [] = light
 saturation_dn: 1696.0        # a full pixel: 160 ke- full well x 0.0106 DN/e- [DS p.17]
 allow_register_writes: false # write_register service refuses unless true
 reconnect_interval_s: 1.0    # pause between attempts to reopen a lost device [s]
-expected_rate_hz: 0.0        # diagnostics rate check; 0 = sensor rate in continuous mode
+stream_without_stage: true   # continuous/sweep: stream at the last angle while the stage is lost
+expected_rate_hz: 0.0        # diagnostics rate check; 0 = sensor rate in continuous/sweep mode
 publish_tf: true             # static <camera>_link -> <camera>_optical_frame

@@ -3,6 +3,10 @@
 method: polarimetric          # or a baseline: cross, parallel, conventional, ... (politof methods)
 robust: {}                    # robust methods' options, e.g. {regularization: box} (RobustSettings)
 angle_tolerance_deg: 1.0      # angles within this of 0 / 90 deg (mod 180) are parallel / cross
+any_angle: true               # frames at any other angle (stage moves, sweeps) and parallel
+                              # frames: descattered as the cross frame they stand for
+polarized_smoothing_px: 5     # box smoothing of the state's polarized part [px] (0: none)
+                              # (fit_window_s, refit_every_s, max_state_age_s: the launch files)
 max_pair_gap_s: 60.0          # parallel and cross frames further apart are not paired [s]
 publish_without_state: false  # plain cross depth before the first parallel frame
 state_lag_s: 0.1              # a new state (computed in the background) is used for frames
