@@ -31,7 +31,8 @@ Frames at other polarizer angles (``any_angle``; METHOD.md section 7). A frame o
 the stage moved (``moving``: never paired) too, is turned into the cross frame it stands for by removing the polarized part of
 the light for its angle (:func:`politof_node.estimator.angle.cross_equivalent`, step
 :meth:`ProcessingCore._as_cross`) and is then descattered as a cross frame; its confidence is
-multiplied by :func:`~politof_node.estimator.angle.angle_penalty`. The polarized part comes
+multiplied by :func:`~politof_node.estimator.angle.angle_penalty` (before the settings'
+``min_confidence`` threshold is applied). The polarized part comes
 with each state: the pair's ``parallel - cross`` (box-smoothed over ``polarized_smoothing_px``),
 or, with ``fit_window_s`` > 0, the least-squares fit over the angles of the last
 ``fit_window_s`` seconds (:class:`~politof_node.estimator.angle.AngleWindow`), refitted every
@@ -69,6 +70,7 @@ from .estimator.angle import (AngleWindow, PolarizedPart, angle_penalty, cross_e
                               polarized_part_from_pair)
 from .geometry import Geometry
 from .methods import MethodContext, MethodOutput, NeedsParallelFrame, geometry_for, get_method
+from .methods.registry import apply_min_confidence
 from .phasor import Frame, PolarizerPair, frame_from_taps
 
 #: per-cross-frame images the core can compute (the node asks only for subscribed ones)
@@ -331,9 +333,12 @@ class ProcessingCore:
                 out = self.method.descatter(ctx, state, confidence="confidence" in img_wants)
             except NeedsParallelFrame:
                 return None
+            if penalty is not None and out.confidence is not None:
+                # the threshold sees the confidence of the frame as it was taken
+                out = apply_min_confidence(
+                    dataclasses.replace(out, confidence=out.confidence * penalty),
+                    self.settings.min_confidence)
             images = _images(out, img_wants)
-            if penalty is not None and "confidence" in images:
-                images["confidence"] = images["confidence"] * penalty
             if stale and "flags" in images:
                 images["flags"] = images["flags"] | np.uint8(NO_SIGMA)
         c.used = True
@@ -366,7 +371,7 @@ class ProcessingCore:
         st = self.settings
         pen = (angle_penalty(x.phasors, self.polarized, h.frame.angle_deg, st.gain_dn_per_e,
                              st.read_noise_dn, h.frame.ambient)
-               if "confidence" in wants and x is not h else None)
+               if ("confidence" in wants or st.min_confidence > 0) and x is not h else None)
         co = self._cross_output(x, wants, pen)
         if co is None:
             self.counts["angled_dropped"] += 1

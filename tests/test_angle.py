@@ -257,3 +257,28 @@ def test_a_frame_taken_while_moving_is_descattered_but_never_paired(clean_world)
     # the same frame at rest completes a pair with the held cross frame: a new state
     again = core.process(decoded(cap, 2, 1.3, 3), WANTS)
     assert isinstance(again[0], StateOutput) and core.counts["pairs"] == 2
+
+
+def test_min_confidence_applies_to_the_penalised_confidence(clean_world):
+    import dataclasses
+    from politof_node.estimator import LOW_CONFIDENCE
+    cap = clean_world.capture(angles_deg=(90.0, 0.0, 45.0))
+    cal, st = load_calibration(), load_settings()
+
+    def run(settings):
+        core = ProcessingCore(cal, settings, any_angle=True)
+        core.process(decoded(cap, 0, 1.0, 0), WANTS)
+        cross = core.process(decoded(cap, 1, 1.1, 1), WANTS)[1]
+        return cross, core.process(decoded(cap, 2, 1.2, 2), WANTS)[0]
+
+    cross, a45 = run(st)
+    c45 = a45.images["confidence"]
+    ok = np.isfinite(a45.images["depth"])
+    t = float(np.median(c45[ok]))
+    assert np.mean(cross.images["confidence"][ok] < t) < np.mean(c45[ok] < t)
+    cross_t, a45_t = run(dataclasses.replace(st, min_confidence=t))
+    low = (a45_t.images["flags"] & LOW_CONFIDENCE) > 0
+    assert np.array_equal(low[ok], c45[ok] < t)
+    assert np.all(np.isnan(a45_t.images["depth"][low]))
+    low_x = (cross_t.images["flags"] & LOW_CONFIDENCE) > 0
+    assert low_x[ok].sum() < low[ok].sum()
