@@ -70,6 +70,16 @@ def longest_gap_s(times, t0: float, t1: float) -> float:
     return float(np.max(np.diff(np.concatenate([[t0], t, [t1]]))))
 
 
+def _unplug_stage(seconds: float) -> None:
+    """Pull the emulated stage's cable for ``seconds`` (the driver's ~sim_fault)."""
+    import rospy
+    from politof_node import srv
+    fault = rospy.ServiceProxy("/camera/driver/sim_fault", srv.SimFault)
+    fault.wait_for_service(10)
+    r = fault("stage", "unplug", float(seconds))
+    print(f"[main job] stage unplugged for {seconds:g} s: {r.message}", flush=True)
+
+
 def _largest_gaps(timeline, n: int = 5):
     """The ``n`` largest gaps between consecutive arrivals of a timeline (arrival, stamp,
     angle): (gap [ms], arrival [s], angle before, angle after)."""
@@ -316,10 +326,23 @@ def run(args) -> dict:
               + (f" (recording {bag.name})" if args.record else " (not recording)") + " ...",
               flush=True)
         rv = _rviz_screenshot(master, out, min(args.seconds, 25)) if args.rviz else None
+        unplug = list(args.unplug_stage) if args.unplug_stage else None
+        stage_diag: List = []
         while time.time() - t0 < args.seconds:
             if not system.alive():
                 raise RuntimeError("sim.launch exited:\n" + system.output()[-3000:])
+            if unplug and time.time() - t0 >= unplug[0]:
+                _unplug_stage(unplug[1])
+                res["stage_unplugged_s"] = [round(time.time() - t0, 2),
+                                            round(time.time() - t0 + unplug[1], 2)]
+                unplug = None
+            v = next((dict(x, _t=round(time.time() - t0, 1)) for n, x in diags.items()
+                      if "driver: stage" in n), None)
+            if v is not None and res.get("stage_unplugged_s"):
+                stage_diag.append((v["_t"], v["_level"], v.get("lost for [s]", ""),
+                                   v["_message"][:80]))
             time.sleep(0.5)
+        res["stage_diagnostics"] = stage_diag[::4]
         t1 = time.time()
         if rv is not None:
             try:
@@ -456,6 +479,17 @@ def summary_markdown(res: dict) -> str:
     for name, m in res.get("accuracy_by_angle", {}).items():
         lines.append(f"| {name} | {m['frames']} | {m['scored']} | {m['rmse_cm']:.2f} | "
                      f"{m['rel_error']:.4f} | {100 * m['coverage']:.1f} % |")
+    if res.get("stage_unplugged_s"):
+        a, b = res["stage_unplugged_s"]
+        tl = res.get("timeline", [])
+        during = [x for x in tl if a <= x[0] <= b]
+        gap = longest_gap_s([x[0] for x in tl], a, b) if tl else float("nan")
+        lines += ["", f"Stage unplugged from {a:.1f} to {b:.1f} s: {len(during)} depth frames "
+                      f"arrived meanwhile ({len(during) / max(b - a, 1e-9):.1f} Hz), longest gap "
+                      f"{1000 * gap:.0f} ms. The driver's stage status meanwhile (time [s], "
+                      "level, lost for [s], message):", ""]
+        lines += [f"- {t_:.1f} s: level {lv}, lost for {lost} s: {msg}"
+                  for t_, lv, lost, msg in res.get("stage_diagnostics", [])]
     lines += ["", "## Depth accuracy against the simulator's ground truth", "",
              "| | RMSE [cm] | rel. error | std [cm] | coverage |", "|---|---|---|---|---|"]
     for name, m in res["accuracy"].items():
@@ -507,6 +541,9 @@ def main(argv=None) -> int:
     p.add_argument("--parallel-every-s", type=float, default=30.0)
     p.add_argument("--time-scale", type=float, default=1.0,
                    help="emulated stage speed-up (1: the real K10CR1, 10 deg/s)")
+    p.add_argument("--unplug-stage", nargs=2, type=float, metavar=("AT_S", "FOR_S"),
+                   help="pull the emulated stage's cable AT_S seconds into the run for FOR_S "
+                        "seconds (the degraded mode: depth must keep flowing)")
     p.add_argument("--no-record", dest="record", action="store_false",
                    help="no rosbag (long runs: the bag grows by ~10-40 MB/s)")
     p.add_argument("--method", default="polarimetric")
