@@ -28,14 +28,15 @@ give bit-identical outputs.
 
 Frames at other polarizer angles (``any_angle``; METHOD.md section 7). A frame of kind
 ``'angled'`` (any angle), and with ``any_angle`` a parallel frame and any frame taken while
-the stage moved (``moving``: never paired) too, is turned into the cross frame it stands for by removing the polarized part of
-the light for its angle (:func:`politof_node.estimator.angle.cross_equivalent`, step
-:meth:`ProcessingCore._as_cross`) and is then descattered as a cross frame; its confidence is
-multiplied by :func:`~politof_node.estimator.angle.angle_penalty` (before the settings'
-``min_confidence`` threshold is applied). The polarized part comes
-with each state: the pair's ``parallel - cross`` (box-smoothed over ``polarized_smoothing_px``),
-or, with ``fit_window_s`` > 0, the least-squares fit over the angles of the last
-``fit_window_s`` seconds (:class:`~politof_node.estimator.angle.AngleWindow`), refitted every
+the stage moved (``moving``: never paired) too, is turned into the cross frame it stands for
+by removing the polarized part of the light for its angle
+(:func:`politof_node.estimator.angle.cross_equivalent`, step :meth:`ProcessingCore._as_cross`)
+and is then descattered as a cross frame; its confidence is multiplied by
+:func:`~politof_node.estimator.angle.angle_penalty` (before the settings' ``min_confidence``
+threshold is applied). The polarized part comes with each state: the pair's
+``parallel - cross`` (box-smoothed over ``polarized_smoothing_px``), or, with
+``fit_window_s`` > 0, the least-squares fit over the angles of the last ``fit_window_s``
+seconds (:class:`~politof_node.estimator.angle.AngleWindow`), refitted every
 ``refit_every_s`` and turned into a parallel + cross pair whose state replaces the current
 one (step :meth:`ProcessingCore._refresh_from_window`: the sweep schedule's state refresh).
 A state older than ``max_state_age_s`` (its pair's newer frame against the frame's stamp) is

@@ -596,4 +596,5 @@ class Acquisition:
         self._stream(go_on, frame)
 
 
-__all__ = ["RigConfig", "MODES", "STREAMING_MODES", "OUTPUT_MODES", "Shot", "Devices", "Acquisition", "ambient_of"]
+__all__ = ["RigConfig", "MODES", "STREAMING_MODES", "OUTPUT_MODES", "Shot", "Devices",
+           "Acquisition", "ambient_of"]
