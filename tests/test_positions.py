@@ -28,12 +28,27 @@ def test_interpolation_between_reports_during_a_move():
     assert (after.angle_deg, after.moving, after.extrapolated) == (70.0, False, True)
 
 
+def test_a_moving_stage_is_extrapolated_past_its_newest_report():
+    """Periodic reports come ten a second; a frame exposed after the newest one gets the
+    angle the motion has reached, for at most max_extrapolation_s."""
+    tr = PositionTrack()
+    tr.add(0.0, 90.0, True)
+    tr.add(0.1, 89.0, True)
+    ahead = tr.at(0.15)
+    assert ahead.angle_deg == pytest.approx(88.5) and ahead.moving and ahead.extrapolated
+    far = tr.at(5.0)
+    assert far.angle_deg == pytest.approx(89.0 - 10.0 * PositionTrack.max_extrapolation_s)
+    tr.add(0.2, 88.0, False)                              # stopped: no extrapolation
+    assert tr.at(0.5).angle_deg == 88.0 and not tr.at(0.5).moving
+
+
 def test_a_report_crossing_zero_is_unwrapped_and_old_reports_are_ignored():
     tr = PositionTrack(keep=3)
     tr.add(0.0, 2.0, True)
     tr.add(1.0, 358.0, True)             # the stage reading wraps at 0
     assert tr.at(0.5).angle_deg == pytest.approx(0.0)
     tr.add(0.5, 50.0, True)              # out of order: ignored
+    tr.add(1.0, 51.0, True)              # as old as the newest: ignored
     assert tr.newest.angle_deg == pytest.approx(-2.0)
     tr.add(2.0, 354.0, True)
     tr.add(3.0, 352.0, False)

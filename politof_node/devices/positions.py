@@ -47,6 +47,9 @@ def exposure_time(phase_starts_s: Sequence[float], tint_s: float) -> float:
 class PositionTrack:
     """Recent position reports, the newest ``keep`` of them, in time order."""
 
+    #: how far past the newest report a moving stage's angle is extrapolated [s]
+    max_extrapolation_s = 0.25
+
     def __init__(self, keep: int = 256):
         self.keep = int(keep)
         self._reports: List[Report] = []
@@ -57,13 +60,13 @@ class PositionTrack:
     def add(self, t: float, angle_deg: float, moving: bool) -> None:
         """A report received at host time ``t`` [s]; the angle is unwrapped against the
         previous report (a stage reading in [0, 360) jumps by a turn when it crosses 0).
-        A report older than the newest is ignored."""
+        A report not newer than the newest is ignored."""
         if not (math.isfinite(t) and math.isfinite(angle_deg)):
             return
         a = float(angle_deg)
         if self._reports:
             last = self._reports[-1]
-            if t < last.t:
+            if t <= last.t:
                 return
             a += 360.0 * round((last.angle_deg - a) / 360.0)
         self._reports.append(Report(float(t), a, bool(moving)))
@@ -74,11 +77,18 @@ class PositionTrack:
         return self._reports[-1] if self._reports else None
 
     def at(self, t: float) -> Optional[Interpolated]:
-        """The angle at host time ``t``, linear between the reports around it (None: no
+        """The angle at host time ``t``, linear between the reports around it; after the
+        newest report, while it says the stage moves, extrapolated with the rate of the last
+        two (for at most ``max_extrapolation_s``); else the nearest report's (None: no
         report yet)."""
         r = self._reports
         if not r:
             return None
+        if t >= r[-1].t and r[-1].moving and len(r) > 1 and r[-1].t - r[-2].t > 0:
+            a, b = r[-2], r[-1]
+            dt = min(t - b.t, self.max_extrapolation_s)
+            rate = (b.angle_deg - a.angle_deg) / (b.t - a.t)
+            return Interpolated(b.angle_deg + rate * dt, True, extrapolated=t != b.t)
         if t <= r[0].t or t >= r[-1].t:
             near = r[0] if t <= r[0].t else r[-1]
             return Interpolated(near.angle_deg, near.moving, extrapolated=t != near.t)

@@ -516,9 +516,11 @@ class Acquisition:
         self.dev.stage.status(fresh=False)
         return True
 
-    def _report(self) -> None:
-        """Ask the stage where it is now and keep the report (the caller holds the lock)."""
-        st = self.dev.stage.status()
+    def _report(self, fresh: bool = True) -> None:
+        """Keep a report of where the stage is (the caller holds the lock): asked for now
+        (``fresh``), or the newest one the stage sent by itself (its periodic status, ten a
+        second: no round trip per frame)."""
+        st = self.dev.stage.status(fresh=fresh)
         self.track.add(st.timestamp, st.position_deg - self.cfg.polarizer_zero_deg, st.moving)
 
     def _move_time_s(self, target: float) -> float:
@@ -531,8 +533,9 @@ class Acquisition:
 
     def _move_streaming(self, target: float) -> None:
         """Turn the polarizer to ``target`` while the sensor streams: every frame gets the
-        angle of the position reports interpolated to its exposure and is marked moving.
-        Nothing to do when the polarizer is already there."""
+        angle of the position reports interpolated to its exposure and is marked moving, up
+        to ``settle_s`` after the stage stopped (the mount rings). Nothing to do when the
+        polarizer is already there."""
         with self.dev.lock:
             seq = self.dev.sequencer
             if seq is None or seq.stage is None or seq.at(target):
@@ -540,18 +543,26 @@ class Acquisition:
             if self._ambient is None:
                 self.shot(math.nan)               # an ambient frame where the stage stands
             self._report()
+            start = target + angle_difference_deg(self.track.newest.angle_deg, target, 360.0)
             self.resting = (target, time.monotonic() + self._move_time_s(target))
             seq.begin_move(target)
             self.dev.angle_commanded, self.dev.angle_measured = float(target), math.nan
+        arrived = [math.inf]
+        lo, hi = min(start, target), max(start, target)
 
         def frame(raw):
-            self._report()
+            self._report(fresh=False)
             t = exposure_time(raw.host_timestamps_s, float(np.mean(raw.tint_us)) * 1e-6)
             where = self.track.at(t)
-            ang = (float(target), where.angle_deg, where.moving)
+            # in the command's turn (the reports are unwrapped from wherever they began),
+            # and never beyond the move's ends (an extrapolation past a deceleration)
+            a = target + angle_difference_deg(where.angle_deg, target, 360.0)
+            ang = (float(target), min(max(a, lo), hi), True)
             now = self.track.newest
             if not now.moving and abs(angle_difference_deg(now.angle_deg, target)) \
                     <= self.cfg.angle_tolerance_deg:
+                arrived[0] = min(arrived[0], now.t)
+            if time.monotonic() - arrived[0] >= self.cfg.settle_s:
                 raise StopIteration(ang)
             return ang
 
@@ -560,8 +571,6 @@ class Acquisition:
             if self.dev.sequencer is seq:
                 self.dev.angle_measured = seq.end_move(target)
                 self.resting = (self.dev.angle_measured, time.monotonic())
-                if self.cfg.settle_s:
-                    self._stop.wait(self.cfg.settle_s)
 
     def _stream_without_stage(self) -> None:
         """The stage is lost: stream at the angle the polarizer was left at (once the move
