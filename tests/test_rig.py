@@ -167,8 +167,10 @@ def test_frames_during_a_move_get_the_interpolated_angle(running):
         a = np.asarray(angles)
         assert len(a) >= 5                                  # ~1.8 s of streaming per leg
         assert np.all((a >= -0.5) & (a <= 90.5))
+        # the angle follows the motion; a frame past the newest report is extrapolated and
+        # the next report may set the next one back a little (at 5 x the real speed)
         step = np.diff(a) * (1 if target == 90.0 else -1)
-        assert np.all(step >= -1e-6) and np.sum(step > 0) >= len(a) // 2
+        assert np.all(step >= -1.0) and np.sum(step > 0) >= len(a) // 2
     moving = [(s.angle_measured_deg, tr) for s, tr in zip(rec.shots, truth) if s.moving]
     err = np.array([abs(angle_difference_deg(m, tr, 360.0)) for m, tr in moving])
     # the mount turns 50 deg/s: about 2.5 deg between a frame's exposure and its emission
