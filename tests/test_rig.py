@@ -221,6 +221,33 @@ def test_stage_unplug_in_continuous_mode_keeps_frames_flowing_and_rehomes(runnin
     assert dev.sensor_error == ""
 
 
+def test_stage_unplug_during_a_move_predicts_the_angle_to_the_target(running):
+    cfg = slow_config("rig-lost-moving", mode="continuous", parallel_every_s=600.0)
+    dev, acq, rec = running(cfg)
+    # the move from cross to parallel, half way
+    got = None
+    deadline = time.monotonic() + WAIT_S
+    while got is None and time.monotonic() < deadline:
+        rec.wait(len(rec.shots) + 1)
+        s = rec.shots[-1]
+        if s.moving and s.angle_commanded_deg == 0.0 and s.angle_measured_deg < 60.0:
+            got = s
+    assert got is not None
+    dev.stage.emulator.unplug()
+    n = len(rec.shots)
+    while not (len(rec.shots) > n + 5 and not rec.shots[-1].moving) \
+            and time.monotonic() < deadline:
+        rec.wait(len(rec.shots) + 1)
+    after = rec.shots[n:]
+    moving = [s.angle_measured_deg for s in after if s.moving]
+    still = [s for s in after if not s.moving]
+    assert moving and all(0.0 <= a <= 60.0 for a in moving)
+    assert np.all(np.diff(moving) <= 1.0)                 # on towards parallel
+    assert still and all(s.angle_commanded_deg == 0.0 and math.isnan(s.angle_measured_deg)
+                         for s in still)
+    assert dev.stage_error
+
+
 def test_a_sensor_unplug_is_named_reported_and_recovered(running):
     cfg = rig_config("rig-unplug", mode="pair")
     dev, acq, rec = running(cfg)

@@ -22,9 +22,11 @@ gets the polarizer angle of the stage's position reports interpolated to its exp
 (:class:`~.positions.PositionTrack`) and is marked ``moving``, so that depth never stops.
 
 A stage that goes away while the sensor works (``continuous`` and ``sweep``) does not stop
-the stream: frames go on at the angle the polarizer was left at (the target of the move it
-was making, once that move would have ended), with the measured angle NaN, while the stage is
-reopened in the background; after the replug it homes again and the schedule resumes.
+the stream: frames go on at the angle the polarizer was left at, with the measured angle NaN,
+while the stage is reopened in the background; lost during a move (which the K10CR1, on its
+own supply, finishes), the frames until that move would have ended get the angle predicted at
+the configured velocity, marked moving. After the replug it homes again and the schedule
+resumes.
 
 A failing device is reported (its error names it: :class:`~.errors.DeviceError`), reopened
 every ``reconnect_interval_s`` (the sensor re-runs its start-up sequence and configuration,
@@ -572,21 +574,44 @@ class Acquisition:
                 self.dev.angle_measured = seq.end_move(target)
                 self.resting = (self.dev.angle_measured, time.monotonic())
 
+    def _finishing_move(self, target: float, last) -> Callable:
+        """The frame angles of a move to ``target`` that goes on without reports after
+        ``last``: at the configured velocity (emulated: times ``time_scale``), never past
+        the target."""
+        here = target + angle_difference_deg(last.angle_deg, target, 360.0)
+        scale = float(getattr(getattr(self.dev.stage, "cfg", None), "time_scale", 1.0) or 1.0)
+        v = math.copysign(self.cfg.stage_velocity_deg_s * scale, target - here)
+        lo, hi = min(here, target), max(here, target)
+
+        def frame(raw):
+            t = exposure_time(raw.host_timestamps_s, float(np.mean(raw.tint_us)) * 1e-6)
+            return target, min(max(here + v * (t - last.t), lo), hi), True
+        return frame
+
     def _stream_without_stage(self) -> None:
-        """The stage is lost: stream at the angle the polarizer was left at (once the move
-        it was making would have ended) with the measured angle NaN, until it is back."""
-        if self.resting is None or time.monotonic() < self.resting[1]:
-            self._stop.wait(0.05)                 # where it stands is not known yet
-            return
-        angle = float(self.resting[0])
+        """The stage is lost: stream at the angle the polarizer was left at with the
+        measured angle NaN, until it is back. Lost during a move (which the K10CR1, on its
+        own supply, finishes): until the move would have ended, each frame's angle is
+        predicted from the last report at the configured velocity (marked moving)."""
         nxt = [time.monotonic() + self.cfg.reconnect_interval_s]
-        self.track.clear()
 
         def go_on():
             if time.monotonic() >= nxt[0]:        # the stage's reopening runs meanwhile
                 nxt[0] = time.monotonic() + self.cfg.reconnect_interval_s
                 self.dev.ensure(self.log, stage_in_background=True)
             return self.dev.sensor_ok and bool(self.dev.stage_error)
+
+        last = self.track.newest
+        if self.resting is None or (time.monotonic() < self.resting[1]
+                                    and (last is None or not last.moving)):
+            self._stop.wait(0.05)                 # where it stands is not known yet
+            return
+        if time.monotonic() < self.resting[1]:
+            self._stream(lambda: go_on() and time.monotonic() < self.resting[1],
+                         self._finishing_move(float(self.resting[0]), last))
+            return
+        angle = float(self.resting[0])
+        self.track.clear()
 
         def frame(raw):
             if not self.dev.rehoming:
