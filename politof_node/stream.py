@@ -88,7 +88,8 @@ class DecodedTaps:
     at reference shift k*90 deg; ``ambient`` (H, W) uint16 or float32 DN (the mean of the
     ambient frames); ``stamp`` [s]; ``kind`` 'parallel', 'cross' or 'angled' (any other
     angle); ``angle_deg`` polarizer angle relative to the source (at the exposure, when the
-    stage moved: ``moving``); ``K`` (3, 3), ``dist`` OpenCV coefficients or None,
+    stage moved; ``moving``: the angle is not one the stage confirmed at rest, so the frame
+    is never paired); ``K`` (3, 3), ``dist`` OpenCV coefficients or None,
     ``light_offset_m`` (3,) in the optical frame [m]; ``saturation_dn`` the sensor's
     saturation level (used unless the calibration states one; <= 0: not stated). ``header`` and ``camera_info`` are the message's, carried through
     untouched for the outputs.

@@ -191,7 +191,10 @@ def decode_taps(msg: PolarTaps, tol_deg: float = ANGLE_TOLERANCE_DEG,
                        tap_order=order,
                        fmod_hz=float(msg.fmod_hz), K=K, dist=dist, light_offset_m=b,
                        saturation_dn=float(msg.saturation_dn), header=msg.header,
-                       camera_info=ci, moving=bool(msg.moving))
+                       camera_info=ci,
+                       # an angle the stage did not confirm at rest (it moved, or it is lost
+                       # and the angle is the commanded one) is never paired
+                       moving=bool(msg.moving) or not math.isfinite(msg.angle_measured_deg))
 
 
 def capture_msgs(cap, stamp, frame_id: str = "camera_optical_frame", seq_id: int = 0,
