@@ -4,8 +4,16 @@ Starts a private roscore, ``sim.launch`` (driver with the emulated K10CR1 and ML
 simulated world, processing, cloud filter) and ``record.launch`` (a bag of the raw topics),
 listens to the outputs for ``--seconds``, stops everything and writes to ``--out``:
 
-- ``summary.md`` / ``summary.json``: depth accuracy of the live depth against the
-  simulator's ground truth (RMSE, relative error, coverage; median over the sampled frames),
+By default it runs the robot's schedule: ``continuous`` mode at the real stage speed
+(``--time-scale 1``: a move to parallel and back takes 2 x 9 s, during which frames keep
+coming with their interpolated angles) with a parallel refresh every 30 s; ``--mode sweep``
+turns the stage without stopping and refits the state from the angles seen.
+
+- ``summary.md`` / ``summary.json``: the depth rate and the longest gap between consecutive
+  depth frames (on arrival and by header stamp), depth accuracy of the live depth against the
+  simulator's ground truth split by the polarizer angle of each frame (from the driver's
+  joint_states, which carry each capture's header) and by whether the stage was moving, and
+  overall (RMSE, relative error, coverage; median over the sampled frames),
   next to the core evaluation of the same world (``run_method`` on a capture of it: the
   estimator and plain cross-polarized ToF), rates (taps, depth, filtered cloud), processing
   latency, the scattering state over time, and the list of files;
@@ -50,6 +58,91 @@ def _harness():
     return harness
 
 
+#: polarizer angle classes of the accuracy table: (label, |angle - 90| mod 180 bounds [deg])
+ANGLE_CLASSES = (("cross (90 +- 1 deg)", 0.0, 1.0), ("75-105 deg", 1.0, 15.0),
+                 ("45-75, 105-135 deg", 15.0, 45.0), ("0-45, 135-180 deg", 45.0, 90.01))
+
+
+def angle_class(angle_deg: float) -> str:
+    """The :data:`ANGLE_CLASSES` label of a polarizer angle."""
+    off = abs((float(angle_deg) - 90.0 + 90.0) % 180.0 - 90.0)
+    for label, lo, hi in ANGLE_CLASSES:
+        if lo <= off < hi:
+            return label
+    return "unknown"
+
+
+def longest_gap_s(times, t0: float, t1: float) -> float:
+    """The longest interval between consecutive times within [t0, t1] [s] (including from
+    t0 to the first and from the last to t1; t1 - t0 without any)."""
+    t = np.sort(np.asarray([x for x in times if t0 <= x <= t1], np.float64))
+    return float(np.max(np.diff(np.concatenate([[t0], t, [t1]]))))
+
+
+def _unplug_stage(seconds: float) -> None:
+    """Pull the emulated stage's cable for ``seconds`` (the driver's ~sim_fault)."""
+    import rospy
+    from politof_node import srv
+    fault = rospy.ServiceProxy("/camera/driver/sim_fault", srv.SimFault)
+    fault.wait_for_service(10)
+    r = fault("stage", "unplug", float(seconds))
+    print(f"[main job] stage unplugged for {seconds:g} s: {r.message}", flush=True)
+
+
+def _largest_gaps(timeline, n: int = 5):
+    """The ``n`` largest gaps between consecutive arrivals of a timeline (arrival, stamp,
+    angle): (gap [ms], arrival [s], angle before, angle after)."""
+    if len(timeline) < 2:
+        return []
+    arr = np.array([x[0] for x in timeline])
+    d = np.diff(arr)
+    idx = np.argsort(d)[::-1][:n]
+    return [(round(1000 * float(d[i]), 1), float(arr[i]), timeline[i][2], timeline[i + 1][2])
+            for i in idx]
+
+
+class _Scorer:
+    """Scores sampled depth frames against ground truth in a thread of its own, so that no
+    frame is held longer than its scoring: (stamp, metrics) per frame. With ``keep_depths``
+    the first ``keep_depths`` depth images [m] are kept too (``depths``, for the open
+    scenes' range figures)."""
+
+    def __init__(self, gt, keep_depths: int = 0):
+        import queue
+        self.gt = gt
+        self.keep_depths = int(keep_depths)
+        self.depths: List = []
+        self.q: "queue.Queue" = queue.Queue(maxsize=8)
+        self.results: List = []
+        self.dropped = 0
+        self._t = threading.Thread(target=self._run, daemon=True)
+        self._t.start()
+
+    def put(self, m) -> None:
+        import queue
+        try:
+            self.q.put_nowait(m)
+        except queue.Full:
+            self.dropped += 1
+
+    def _run(self) -> None:
+        from ..evaluate import depth_metrics
+        from .conversions import image_array
+        while True:
+            m = self.q.get()
+            if m is None:
+                return
+            d = image_array(m).astype(np.float64)
+            self.results.append((m.header.stamp.to_sec(), depth_metrics(d, self.gt)))
+            if len(self.depths) < self.keep_depths:
+                self.depths.append(d)
+
+    def close(self) -> List:
+        self.q.put(None)
+        self._t.join(60)
+        return list(self.results)
+
+
 class _Listener:
     """Keeps what the summary needs without holding every VGA frame: arrival times, the
     newest message, and every ``keep_every``-th message."""
@@ -63,6 +156,7 @@ class _Listener:
         self.keep_every = keep_every
         self.keep_max = keep_max
         self.keep_period_s = 0.0
+        self.on_kept = None             # instead of keeping: hand the message over
         self._last_kept = -1e18
         self._lock = threading.Lock()
         from .conversions import RECV_BUFF_SIZE
@@ -77,7 +171,10 @@ class _Listener:
             self.last = m
             due = (self.keep_every and (len(self.times) - 1) % self.keep_every == 0) or \
                 (self.keep_period_s and self.times[-1] - self._last_kept >= self.keep_period_s)
-            if due and len(self.kept) < self.keep_max:
+            if due and self.on_kept is not None:
+                self.on_kept(m)
+                self._last_kept = self.times[-1]
+            elif due and len(self.kept) < self.keep_max:
                 self.kept.append(m)
                 self._last_kept = self.times[-1]
 
@@ -175,7 +272,7 @@ def _rviz_screenshot(master, out: Path, wait_s: float) -> Optional[subprocess.Po
 def run(args) -> dict:
     import rospy
     from diagnostic_msgs.msg import DiagnosticArray
-    from sensor_msgs.msg import Image, PointCloud2
+    from sensor_msgs.msg import Image, JointState, PointCloud2
     from politof_node.msg import ScatteringState
     from ..config import load_calibration, load_settings
     from ..evaluate import depth_metrics
@@ -199,10 +296,21 @@ def run(args) -> dict:
     h.init_test_node(master, "politof_main_job")
     launches = []
     res: Dict = dict(scene=args.scene, fog=args.fog, width=W, height=H, mode=args.mode,
-                     seconds=args.seconds, method=args.method)
+                     seconds=args.seconds, method=args.method, time_scale=args.time_scale,
+                     parallel_every_s=args.parallel_every_s, record=args.record)
+    world = World.from_params(scene=args.scene, fog=args.fog, width=W, height=H, seed=0)
+    gt = world.depth_gt
+    scorer = _Scorer(gt, keep_depths=64 if open_scene else 0)
     try:
         L_depth = _Listener("/camera/depth/image", Image)
         L_depth.keep_period_s = args.sample_period_s
+        L_depth.on_kept = scorer.put
+        angles: Dict[float, float] = {}          # capture stamp -> polarizer angle [deg]
+
+        def on_joint(m):
+            if m.position:
+                angles[m.header.stamp.to_sec()] = float(np.degrees(m.position[0]))
+        rospy.Subscriber("/camera/joint_states", JointState, on_joint, queue_size=100)
         L_points = _Listener("/camera/depth/points", PointCloud2)
         L_filt = _Listener("/camera/points_filtered", PointCloud2)
         L_state = _Listener("/camera/scattering_state", ScatteringState, keep_every=1,
@@ -215,9 +323,10 @@ def run(args) -> dict:
                                      _level=int(s.level if not isinstance(s.level, bytes)
                                                 else s.level[0]), _message=s.message)
         rospy.Subscriber("/diagnostics", DiagnosticArray, on_diag, queue_size=50)
-        rec = h.Launch(master, "record.launch", ns="camera", bag=str(bag)).start()
-        launches.append(rec)
-        time.sleep(1.0)
+        if args.record:
+            rec = h.Launch(master, "record.launch", ns="camera", bag=str(bag)).start()
+            launches.append(rec)
+            time.sleep(1.0)
         extra = {}
         if args.frequencies:
             extra.update(fmod_hz=0.0, frequencies_hz="[" + ", ".join(
@@ -226,23 +335,39 @@ def run(args) -> dict:
             extra["calibration"] = str(_open_calibration(out))
         system = h.Launch(master, "sim.launch", ns="camera", scene=args.scene, fog=args.fog,
                           binning=args.binning, mode=args.mode, method=args.method,
-                          parallel_every_s=args.parallel_every_s, **extra).start()
+                          parallel_every_s=args.parallel_every_s,
+                          time_scale=args.time_scale, **extra).start()
         launches.append(system)
         print(f"[main job] sim.launch {W}x{H}, {args.fog} fog, scene {args.scene}, "
-              f"{args.mode} mode; waiting for the first depth image ...", flush=True)
+              f"{args.mode} mode, stage time_scale {args.time_scale:g}; waiting for the "
+              f"first depth image ...", flush=True)
         deadline = time.monotonic() + 180
         while not L_depth.times:
             if time.monotonic() > deadline or not system.alive():
                 raise RuntimeError("no depth from sim.launch:\n" + system.output()[-3000:])
             time.sleep(0.2)
         t0 = time.time()
-        print(f"[main job] running for {args.seconds:g} s (recording {bag.name}) ...",
+        print(f"[main job] running for {args.seconds:g} s"
+              + (f" (recording {bag.name})" if args.record else " (not recording)") + " ...",
               flush=True)
         rv = _rviz_screenshot(master, out, min(args.seconds, 25)) if args.rviz else None
+        unplug = list(args.unplug_stage) if args.unplug_stage else None
+        stage_diag: List = []
         while time.time() - t0 < args.seconds:
             if not system.alive():
                 raise RuntimeError("sim.launch exited:\n" + system.output()[-3000:])
+            if unplug and time.time() - t0 >= unplug[0]:
+                _unplug_stage(unplug[1])
+                res["stage_unplugged_s"] = [round(time.time() - t0, 2),
+                                            round(time.time() - t0 + unplug[1], 2)]
+                unplug = None
+            v = next((dict(x, _t=round(time.time() - t0, 1)) for n, x in diags.items()
+                      if "driver: stage" in n), None)
+            if v is not None and res.get("stage_unplugged_s"):
+                stage_diag.append((v["_t"], v["_level"], v.get("lost for [s]", ""),
+                                   v["_message"][:80]))
             time.sleep(0.5)
+        res["stage_diagnostics"] = stage_diag[::4]
         t1 = time.time()
         if rv is not None:
             try:
@@ -250,25 +375,43 @@ def run(args) -> dict:
             except subprocess.TimeoutExpired:
                 h._end_group(rv)
         last_depth, last_points, last_filt = L_depth.last, L_points.last, L_filt.last
-        kept = list(L_depth.kept)
         states = list(L_state.kept)
         res["rates_hz"] = dict(depth=L_depth.rate_hz(t0, t1), points=L_points.rate_hz(t0, t1),
                                filtered_cloud=L_filt.rate_hz(t0, t1),
                                scattering_state=L_state.rate_hz(t0, t1))
         res["diagnostics"] = diags
+        res["longest_gap_ms"] = 1000 * longest_gap_s(L_depth.times, t0, t1)
+        pairs = [(s, t) for s, t in zip(L_depth.stamps, L_depth.times) if t0 <= t <= t1]
+        st = sorted(s for s, _ in pairs)
+        res["longest_stamp_gap_ms"] = (1000 * float(np.max(np.diff(st))) if len(st) > 1
+                                       else float("nan"))
+        res["depth_frames_in_run"] = len(st)
+        res["depth_angles"] = [angles.get(s, float("nan")) for s in st]
+        # the timeline of the run: (arrival - t0, stamp - first stamp, polarizer angle)
+        s0 = st[0] if st else 0.0
+        res["timeline"] = [(round(t - t0, 4), round(s - s0, 4),
+                            round(angles.get(s, float("nan")), 2)) for s, t in pairs]
+        res["largest_gaps"] = _largest_gaps(res["timeline"])
     finally:
         for L in reversed(launches):
             L.stop()
         master.stop()
 
     # -- accuracy against ground truth and the core evaluation of the same world ----------
-    world = World.from_params(scene=args.scene, fog=args.fog, width=W, height=H, seed=0)
-    gt = world.depth_gt
-    live = [depth_metrics(image_array(m).astype(np.float64), gt) for m in kept]
+    scored = scorer.close()
+    live = [m for _, m in scored]
+    by_class: Dict[str, List] = {}
+    for stamp, m in scored:
+        a = angles.get(stamp, float("nan"))
+        by_class.setdefault(angle_class(a) if np.isfinite(a) else "unknown", []).append(m)
+    counts: Dict[str, int] = {}
+    for a in res.pop("depth_angles", []):
+        k = angle_class(a) if np.isfinite(a) else "unknown"
+        counts[k] = counts.get(k, 0) + 1
     cal = load_calibration(str(_open_calibration(out)) if open_scene else None)
     st = load_settings()
     if open_scene:
-        res["range"] = range_figures(world, [image_array(m) for m in kept])
+        res["range"] = range_figures(world, scorer.depths)
     core = {name: [] for name in ("polarimetric", "cross")}
     for _ in range(2):
         cap = world.capture()
@@ -287,6 +430,12 @@ def run(args) -> dict:
                                         for k in ("rmse_cm", "rel_error", "std_cm",
                                                   "coverage")},
     }
+    res["accuracy_by_angle"] = {
+        k: dict({q: med(v, q) for q in ("rmse_cm", "rel_error", "std_cm", "coverage")},
+                scored=len(v), frames=counts.get(k, 0))
+        for k, v in sorted(by_class.items())}
+    res["depth_frames_by_angle"] = counts
+    res["scoring_dropped"] = scorer.dropped
     res["frames_scored"] = len(live)
     res["depth_frames_received"] = len(L_depth.times)
     sig = [s.sigma for s in states]
@@ -299,7 +448,7 @@ def run(args) -> dict:
                                    float("nan"))
 
     # -- pictures ---------------------------------------------------------------------------
-    files = [bag.name]
+    files = [bag.name] if bag.exists() else []
     if last_depth is not None:
         depth_color_figure(image_array(last_depth), gt, out / "depth_color.png",
                            f"scene {args.scene}, {args.fog} fog, live depth via ROS")
@@ -413,7 +562,35 @@ def summary_markdown(res: dict) -> str:
         return "?"
     lines = [f"# politof system run: scene {res['scene']}, {res['fog']} fog, "
              f"{res['width']}x{res['height']}, {res['mode']} mode, {res['seconds']:g} s", "",
-             "## Depth accuracy against the simulator's ground truth", "",
+             f"Stage time_scale {res['time_scale']:g} (1: the real K10CR1's speed), parallel "
+             f"refresh every {res['parallel_every_s']:g} s (continuous mode), "
+             f"{'rosbag recording' if res['record'] else 'no rosbag recording'}.", "",
+             "## Depth without gaps", "",
+             f"- depth/image received: {res['rates_hz']['depth']:.2f} Hz "
+             f"({res['depth_frames_in_run']} frames)",
+             f"- longest gap between depth frames: {res['longest_gap_ms']:.0f} ms on arrival, "
+             f"{res['longest_stamp_gap_ms']:.0f} ms between capture stamps",
+             "- largest gaps on arrival [ms] (at [s], polarizer angle before -> after): "
+             + ", ".join(f"{g:.0f} ({t:.1f} s, {a:.1f} -> {b:.1f})"
+                         for g, t, a, b in res.get("largest_gaps", [])), "",
+             "Accuracy by the polarizer angle of the frame (joint_states of its capture):", "",
+             "| angle | depth frames | scored | RMSE [cm] | rel. error | coverage |",
+             "|---|---|---|---|---|---|"]
+    for name, m in res.get("accuracy_by_angle", {}).items():
+        lines.append(f"| {name} | {m['frames']} | {m['scored']} | {m['rmse_cm']:.2f} | "
+                     f"{m['rel_error']:.4f} | {100 * m['coverage']:.1f} % |")
+    if res.get("stage_unplugged_s"):
+        a, b = res["stage_unplugged_s"]
+        tl = res.get("timeline", [])
+        during = [x for x in tl if a <= x[0] <= b]
+        gap = longest_gap_s([x[0] for x in tl], a, b) if tl else float("nan")
+        lines += ["", f"Stage unplugged from {a:.1f} to {b:.1f} s: {len(during)} depth frames "
+                      f"arrived meanwhile ({len(during) / max(b - a, 1e-9):.1f} Hz), longest gap "
+                      f"{1000 * gap:.0f} ms. The driver's stage status meanwhile (time [s], "
+                      "level, lost for [s], message):", ""]
+        lines += [f"- {t_:.1f} s: level {lv}, lost for {lost} s: {msg}"
+                  for t_, lv, lost, msg in res.get("stage_diagnostics", [])]
+    lines += ["", "## Depth accuracy against the simulator's ground truth", "",
              "| | RMSE [cm] | rel. error | std [cm] | coverage |", "|---|---|---|---|---|"]
     for name, m in res["accuracy"].items():
         lines.append(f"| {name} | {m['rmse_cm']:.2f} | {m['rel_error']:.4f} | "
@@ -463,10 +640,18 @@ def main(argv=None) -> int:
                                       "(default one, 80 MHz)")
     p.add_argument("--binning", type=int, default=1, choices=(1, 2, 4, 8),
                    help="1: 640x480; 4: 160x120")
-    p.add_argument("--mode", default="pair", choices=("pair", "continuous"),
-                   help="pair: alternate cross and parallel (a bag of ~4 MB/s at 640x480); "
-                        "continuous: cross frames at the sensor rate (~40 MB/s)")
-    p.add_argument("--parallel-every-s", type=float, default=5.0)
+    p.add_argument("--mode", default="continuous", choices=("pair", "continuous", "sweep"),
+                   help="continuous: frames at the sensor rate, a parallel refresh every "
+                        "--parallel-every-s (~40 MB/s of bag at 640x480); sweep: the stage "
+                        "turns without stopping; pair: alternate cross and parallel")
+    p.add_argument("--parallel-every-s", type=float, default=30.0)
+    p.add_argument("--time-scale", type=float, default=1.0,
+                   help="emulated stage speed-up (1: the real K10CR1, 10 deg/s)")
+    p.add_argument("--unplug-stage", nargs=2, type=float, metavar=("AT_S", "FOR_S"),
+                   help="pull the emulated stage's cable AT_S seconds into the run for FOR_S "
+                        "seconds (the degraded mode: depth must keep flowing)")
+    p.add_argument("--no-record", dest="record", action="store_false",
+                   help="no rosbag (long runs: the bag grows by ~10-40 MB/s)")
     p.add_argument("--method", default="polarimetric")
     p.add_argument("--sample-period-s", type=float, default=1.0,
                    help="score a depth frame against ground truth at most this often [s]")
