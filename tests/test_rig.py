@@ -330,7 +330,13 @@ def test_a_frequency_set_is_captured_in_turn_at_each_polarizer_state(running):
 def test_continuous_mode_streams_the_frequency_set_frame_set_by_frame_set(running):
     dev, acq, rec = running(rig_config("rig-freq-cont", mode="continuous", fmod_hz=0.0,
                                        frequencies_hz=[80e6, 50e6], parallel_every_s=600.0))
-    shots = rec.wait(10)[:10]
+    deadline = time.monotonic() + WAIT_S
+    while sum(not s.moving for s in rec.shots) < 10 and time.monotonic() < deadline:
+        rec.wait(len(rec.shots) + 1)
+    # every frame, those streamed during the moves too, says which frequency it holds
+    assert all(s.raw.fmod_hz == [80e6, 50e6][s.frequency_index] and s.frequency_count == 2
+               for s in rec.shots)
+    shots = [s for s in rec.shots if not s.moving][:10]
     # cross set, parallel set, cross set with fresh ambients, then streamed cross frame sets
     assert [s.angle_commanded_deg for s in shots[:6]] == [90.0, 90.0, 0.0, 0.0, 90.0, 90.0]
     assert [s.raw.fmod_hz for s in shots] == [80e6, 50e6] * 5
