@@ -272,6 +272,7 @@ def test_emulated_unplug_recovers_without_restart(system, device):
 def test_recorded_bag_replays_bit_identical(system, master):
     c = system["c"]
     c["depth"].wait(len(c["depth"].msgs) + 6, 30)
+    c["taps"].wait(12, 60)          # run alone, the bag must still hold enough to replay
     system["rec"].stop()
     system["launch"].stop()
     live = {m.header.stamp: image_array(m).copy() for m in c["depth"].msgs}
