@@ -330,14 +330,27 @@ def test_a_frequency_set_is_captured_in_turn_at_each_polarizer_state(running):
 def test_continuous_mode_streams_the_frequency_set_frame_set_by_frame_set(running):
     dev, acq, rec = running(rig_config("rig-freq-cont", mode="continuous", fmod_hz=0.0,
                                        frequencies_hz=[80e6, 50e6], parallel_every_s=600.0))
-    shots = rec.wait(10)[:10]
-    # cross set, parallel set, cross set with fresh ambients, then streamed cross frame sets
-    assert [s.angle_commanded_deg for s in shots[:6]] == [90.0, 90.0, 0.0, 0.0, 90.0, 90.0]
-    assert [s.raw.fmod_hz for s in shots] == [80e6, 50e6] * 5
-    assert [s.frequency_index for s in shots] == [0, 1] * 5
-    assert all(s.raw.ambient_phases is None for s in shots[6:])       # streamed
-    seq = [s.raw.sequence for s in shots[4:]]
+    wait_legs(rec, 3)
+    shots = rec.wait(len(rec.shots) + 6)
+    n = len(shots) - len(shots) % 2
+    assert [s.raw.fmod_hz for s in shots[:n]] == [80e6, 50e6] * (n // 2)
+    assert [s.frequency_index for s in shots[:n]] == [0, 1] * (n // 2)
+    # one stream from the first frame on: the moves, the ambient sets at their ends and the
+    # frames at rest come in the sensor's order, no set taken twice, none restarted
+    seq = [s.raw.sequence for s in shots]
     assert seq == sorted(seq) and len(set(seq)) == len(seq)
+    # each move to cross, parallel, cross ends at rest on a fresh ambient, the set kept whole
+    rest = [s for s in shots if not s.moving]
+    ends = [i for i, s in enumerate(shots) if s.raw.ambient_phases is not None]
+    assert [shots[i].angle_commanded_deg for i in ends[:3]] == [90.0, 0.0, 90.0]
+    for i in ends[:3]:
+        assert not shots[i].moving and shots[i].ambient_time == pytest.approx(
+            float(shots[i].raw.ambient_host_timestamps_s[0]))
+        assert shots[i].frequency_index == 0           # and its frequency set at rest
+        assert not shots[i + 1].moving and shots[i + 1].angle_measured_deg == \
+            shots[i].angle_measured_deg
+        assert shots[i - 1].moving                    # the frame before it: still settling
+    assert {s.angle_commanded_deg for s in rest} == {90.0, 0.0}
 
 
 def test_a_frequency_set_is_checked():

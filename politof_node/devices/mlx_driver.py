@@ -920,25 +920,49 @@ class MLX75027Sensor:
         self._last_set_start_us = int(self._set_start_us((amb or lit)[0][0].header))
         return raw
 
-    def frame_sets(self, timeout_s: Optional[float] = None) -> Iterator[RawCapture]:
-        """Every complete lit frame set from now on, in order (no ambient): the stream a
-        node publishes. Lost sets are skipped; DeviceTimeout if none arrives in time; an
-        unplug reconnects (``auto_reconnect``) and the stream goes on from there."""
+    def frame_sets(self, timeout_s: Optional[float] = None,
+                   ambient_wanted: Optional[Callable[[], bool]] = None
+                   ) -> Iterator[RawCapture]:
+        """Every complete lit frame set from now on, in order: the stream a node publishes.
+        Lost sets are skipped; DeviceTimeout if none arrives in time; an unplug reconnects
+        (``auto_reconnect``) and the stream goes on from there.
+
+        ``ambient_wanted()``, asked after each lit set: True holds the illumination off for
+        the next set, which becomes the ambient set of the lit set after it (that set comes
+        with ``ambient_phases``), so the stream loses one frame period, not a restart. The
+        illumination is switched right after a set's last phase arrived, in the idle time
+        before the next set starts, and is on again when the stream ends."""
         self.start()
         after = self.status().device_time_us
-        while True:
-            try:
-                lit, n = self._collect(False, after, timeout_s or self._default_timeout(),
-                                       retries=1 << 30)
-            except DeviceDisconnected as e:
-                if not self.auto_reconnect or self._closed:
-                    raise
-                self.reconnect(str(e))
-                after = self.status().device_time_us
-                continue
-            raw = self._build(lit, None, n)
-            after = self._set_start_us(lit[0][0].header) + 1
-            yield raw
+        timeout = timeout_s or self._default_timeout()
+        amb = None
+        try:
+            while True:
+                try:
+                    if not self._illumination:
+                        amb, _ = self._collect(True, after, timeout, retries=1 << 30)
+                        self.set_illumination(True)
+                        after = self._set_start_us(amb[0][0].header) + 1
+                    lit, n = self._collect(False, after, timeout, retries=1 << 30)
+                except DeviceDisconnected as e:
+                    if not self.auto_reconnect or self._closed:
+                        raise
+                    self.reconnect(str(e))
+                    after = self.status().device_time_us
+                    amb = None
+                    continue
+                after = self._set_start_us(lit[0][0].header) + 1
+                if ambient_wanted is not None and ambient_wanted():
+                    self.set_illumination(False)
+                raw = self._build(lit, amb, n)
+                amb = None
+                yield raw
+        finally:
+            if not self._illumination and self._dev is not None and not self._closed:
+                try:
+                    self.set_illumination(True)
+                except DeviceError:
+                    pass
 
 
 # --------------------------------------------------------------------------------------------

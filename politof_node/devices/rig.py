@@ -407,6 +407,13 @@ class Acquisition:
         #: target of the newest move and when it should have ended); None: unknown
         self.resting: Optional[tuple] = None
         self._sweep_end = 1
+        #: the sensor's stream (``MLX75027Sensor.frame_sets``), kept open from one
+        #: :meth:`_stream` to the next so that no frame set is lost between them, and the
+        #: index in the frequency set of its next frame
+        self._it = None
+        self._k = 0
+        #: an ambient set is wanted in the stream (taken at the next set boundary)
+        self._want_ambient = False
 
     def start(self) -> "Acquisition":
         self._thread.start()
@@ -415,6 +422,23 @@ class Acquisition:
     def stop(self, timeout: float = 5.0) -> None:
         self._stop.set()
         self._thread.join(timeout)
+
+    def _end_stream(self) -> None:
+        """Close the sensor's stream (before any other use of the sensor, after an error);
+        the next :meth:`_stream` opens a new one at the start of a frequency set."""
+        it, self._it, self._k = self._it, None, 0
+        self._want_ambient = False
+        if it is not None:
+            it.close()
+
+    def _ambient_wanted(self) -> bool:
+        """Asked by the stream after each lit set (frame ``_k`` of the frequency set): take
+        the next set without illumination, when that makes the set after it, which brings
+        the ambient, the first of a frequency set."""
+        if not self._want_ambient or (self._k + 1) % len(self.cfg.frequency_set):
+            return False
+        self._want_ambient = False
+        return True
 
     def _pace(self, t0: float) -> None:
         if self.cfg.rate_hz > 0:
@@ -448,18 +472,29 @@ class Acquisition:
             step()
         except DeviceError as e:
             with self.dev.lock:
+                self._close_stream_quietly()
                 self.dev.fail(e)
             self.log(f"device error: {type(e).__name__}: {e}")
             self._stop.wait(0.05)
         except Exception as e:  # keep the node alive; the error is counted and logged
+            with self.dev.lock:
+                self._close_stream_quietly()
             self.dev.errors.inc(f"driver {type(e).__name__}")
             self.log(f"acquisition error: {type(e).__name__}: {e}")
             self._stop.wait(0.5)
+
+    def _close_stream_quietly(self) -> None:
+        """:meth:`_end_stream` after a failure: the device may be gone (counted, not raised)."""
+        try:
+            self._end_stream()
+        except DeviceError as e:
+            self.dev.errors.inc(f"sensor {type(e).__name__} on stream close")
 
     # -- one shot at an angle -----------------------------------------------------------------
     def shot(self, angle: float) -> Shot:
         """Move if needed and capture (taps and an ambient frame) at ``angle`` (NaN: where
         the stage stands, its angle unknown); the caller holds the device lock."""
+        self._end_stream()
         if math.isnan(angle):
             raw = self.dev.sensor.capture(ambient=True)
             s, n = ambient_of(raw)
@@ -502,11 +537,9 @@ class Acquisition:
 
     def _continuous(self) -> None:
         cross, par = (float(a) for a in self.cfg.angles_deg)
-        self._move_streaming(cross)
-        self._emit_set(cross)                   # a fresh ambient at the cross angle
+        self._move_streaming(cross)             # ends on a fresh ambient at the cross angle
         if time.monotonic() - self._last_parallel >= self.cfg.parallel_every_s:
             self._move_streaming(par)
-            self._emit_set(par)
             self._last_parallel = time.monotonic()
             return                  # back to the cross angle (with a fresh ambient) first
         # stream cross frame sets until the next parallel visit is due
@@ -518,7 +551,6 @@ class Acquisition:
         """One leg of the sweep: to the next end while streaming, a fresh ambient there."""
         end = float(self.cfg.sweep_angles_deg[self._sweep_end])
         self._move_streaming(end)
-        self._emit_set(end)
         self._sweep_end = 1 - self._sweep_end
 
     # -- streaming -------------------------------------------------------------------------------
@@ -528,38 +560,40 @@ class Acquisition:
         (checked under the device lock before each set: a set is not cut short by it);
         ``frame(raw)`` gives a frame's (commanded, measured, moving) angles, default the
         devices' current ones, and may end the stream by raising StopIteration after its
-        frame."""
+        frame. The sensor's stream stays open when this returns (the next call goes on with
+        the next frame set, none lost between them); a set that brings an ambient frame (asked
+        for with ``_want_ambient``) makes it the newest ambient."""
         freqs = self.cfg.frequency_set
-        it = None
-        k = 0
-        try:
-            while not self._stop.is_set():
-                t0 = time.monotonic()
-                last = False
-                with self.dev.lock:
-                    if k == 0 and not go_on():
-                        return
-                    self.dev.tune(freqs[k])
-                    if it is None:
-                        it = self.dev.sensor.frame_sets()
-                    raw = next(it)
-                    if frame is None:
-                        ang = (self.dev.angle_commanded, self.dev.angle_measured, False)
-                    else:
-                        try:
-                            ang = frame(raw)
-                        except StopIteration as e:
-                            ang, last = e.value, True
-                    s, n, ta = self._ambient
-                self.emit(Shot(raw, ang[0], ang[1], s, n, ta, frequency_index=k,
-                               frequency_count=len(freqs), moving=ang[2]))
-                k = (k + 1) % len(freqs)
-                if last:
+        while not self._stop.is_set():
+            t0 = time.monotonic()
+            last = False
+            with self.dev.lock:
+                k = self._k
+                if k == 0 and not go_on():
                     return
-                self._pace(t0)
-        finally:
-            if it is not None:
-                it.close()
+                self.dev.tune(freqs[k])
+                if self._it is None:
+                    self._it = self.dev.sensor.frame_sets(ambient_wanted=self._ambient_wanted)
+                raw = next(self._it)
+                if getattr(raw, "ambient_phases", None) is not None:
+                    s, n = ambient_of(raw)
+                    self._ambient = (s, n, float(raw.ambient_host_timestamps_s[0]))
+                self._k = (k + 1) % len(freqs)
+                if frame is None:
+                    ang = (self.dev.angle_commanded, self.dev.angle_measured, False)
+                else:
+                    try:
+                        ang = frame(raw)
+                    except StopIteration as e:
+                        ang, last = e.value, True
+                s, n, ta = self._ambient
+            self.emit(Shot(raw, ang[0], ang[1], s, n, ta, frequency_index=k,
+                           frequency_count=len(freqs), moving=ang[2]))
+            if last:
+                return
+            self._pace(t0)
+        with self.dev.lock:
+            self._close_stream_quietly()
 
     def _stage_alive(self) -> bool:
         """True, or DeviceDisconnected when the stage's link is gone (no I/O: its last
@@ -585,8 +619,10 @@ class Acquisition:
     def _move_streaming(self, target: float) -> None:
         """Turn the polarizer to ``target`` while the sensor streams: every frame gets the
         angle of the position reports interpolated to its exposure and is marked moving, up
-        to ``settle_s`` after the stage stopped (the mount rings). Nothing to do when the
-        polarizer is already there."""
+        to ``settle_s`` after the stage stopped (the mount rings); then the stream takes an
+        ambient set, and the frames from the one that brings it to the end of that frequency
+        set are at rest at ``target`` (the measured angle the move's end). Nothing to do when
+        the polarizer is already there."""
         with self.dev.lock:
             seq = self.dev.sequencer
             if seq is None or seq.stage is None or seq.at(target):
@@ -599,9 +635,17 @@ class Acquisition:
             seq.begin_move(target)
             self.dev.angle_commanded, self.dev.angle_measured = float(target), math.nan
         arrived = [math.inf]
+        at_rest = []                              # (commanded, measured, False) once settled
         lo, hi = min(start, target), max(start, target)
 
         def frame(raw):
+            if at_rest:
+                if getattr(raw, "ambient_phases", None) is None and len(at_rest) == 1:
+                    return at_rest[0][:2] + (True,)     # settled; the ambient set not yet
+                at_rest.append(raw)
+                if self._k == 0:                         # this frame ended the set
+                    raise StopIteration(at_rest[0])
+                return at_rest[0]
             self._report(fresh=False)
             t = exposure_time(raw.host_timestamps_s, float(np.mean(raw.tint_us)) * 1e-6)
             where = self.track.at(t)
@@ -614,14 +658,13 @@ class Acquisition:
                     <= self.cfg.angle_tolerance_deg:
                 arrived[0] = min(arrived[0], now.t)
             if time.monotonic() - arrived[0] >= self.cfg.settle_s:
-                raise StopIteration(ang)
+                self.dev.angle_measured = seq.end_move(target)
+                self.resting = (self.dev.angle_measured, time.monotonic())
+                at_rest.append((float(target), self.dev.angle_measured, False))
+                self._want_ambient = True
             return ang
 
         self._stream(lambda: self.dev.sequencer is seq, frame)
-        with self.dev.lock:
-            if self.dev.sequencer is seq:
-                self.dev.angle_measured = seq.end_move(target)
-                self.resting = (self.dev.angle_measured, time.monotonic())
 
     def _finishing_move(self, target: float, last) -> Callable:
         """The frame angles of a move to ``target`` that goes on without reports after
