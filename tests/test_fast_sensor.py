@@ -192,3 +192,35 @@ def test_emulated_noise_per_pixel_matches_the_model():
     ratio = taps.var(axis=0, ddof=1)[ok] / var[ok]
     assert abs(np.median(ratio) - 1) < 0.03
     assert abs(ratio.mean() - 1) < 0.02
+
+
+def test_an_ambient_set_inside_the_stream_costs_one_frame_period():
+    """``frame_sets(ambient_wanted=...)``: asked True after a lit set, the next set is taken
+    with the illumination off and comes with the lit set after it; the stream goes on
+    without a restart, and the illumination is on again, also when the stream is closed
+    while it is off."""
+    from politof_node.devices import usb_protocol as proto
+    simworld.reset_worlds()
+    simworld.get_world("amb", **dict(SMALL, noise=0)).register_stage(lambda: 90.0)
+    asked = iter([False, False, True, False, False])
+    with open_small("amb") as cam:
+        stream = cam.frame_sets(ambient_wanted=lambda: next(asked))
+        raws = [next(stream) for _ in range(5)]
+        seq = [r.sequence for r in raws]
+        s0 = seq[0]
+        assert seq == [s0, s0 + 1, s0 + 2, s0 + 4, s0 + 5]     # one set: the ambient one
+        assert [r.ambient_phases is None for r in raws] == [True, True, True, False, True]
+        assert raws[3].ambient_sequence == s0 + 3
+        tint = raws[0].tint_us[0]
+        for r in raws:                                  # every lit set fully lit
+            assert np.array_equal(r.taps(), expected(90.0, tint))
+        stream.close()
+        still = cam.capture(ambient=True)               # the ambient of a still capture
+        assert np.array_equal(raws[3].ambient_phases, still.ambient_phases)
+        assert raws[3].ambient_host_timestamps_s[0] < raws[3].host_timestamps_s[0]
+        # closed while the illumination is held off: it is switched on again
+        stream = cam.frame_sets(ambient_wanted=lambda: True)
+        next(stream)
+        assert not cam.status().state & proto.State.ILLUMINATION
+        stream.close()
+        assert cam.status().state & proto.State.ILLUMINATION

@@ -350,6 +350,9 @@ def test_continuous_mode_streams_the_frequency_set_frame_set_by_frame_set(runnin
         assert not shots[i + 1].moving and shots[i + 1].angle_measured_deg == \
             shots[i].angle_measured_deg
         assert shots[i - 1].moving                    # the frame before it: still settling
+        # the ambient set is the one between them: one frame period without a lit frame
+        assert shots[i].raw.ambient_sequence == shots[i].raw.sequence - 1
+        assert shots[i].raw.sequence == shots[i - 1].raw.sequence + 2
     assert {s.angle_commanded_deg for s in rest} == {90.0, 0.0}
 
 
