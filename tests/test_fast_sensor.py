@@ -224,3 +224,21 @@ def test_an_ambient_set_inside_the_stream_costs_one_frame_period():
         assert not cam.status().state & proto.State.ILLUMINATION
         stream.close()
         assert cam.status().state & proto.State.ILLUMINATION
+
+
+def test_the_codes_as_received_give_the_message_the_same_taps():
+    """``RawCapture.codes`` (uint16, what the driver puts into the taps message without a
+    conversion) are the values of ``phases``: the message is the one the float phases
+    rounded and clipped to uint16 gave."""
+    simworld.reset_worlds()
+    simworld.get_world("codes", **dict(SMALL, seed=2)).register_stage(lambda: 60.0)
+    url = "sim://sensor?world=codes&scene=0&fog=thick&width=160&height=120&seed=2&virtual_time=1"
+    with open_sensor(url, SensorConfig(binning=4)) as cam:
+        for raw in (cam.capture(ambient=True), next(cam.frame_sets())):
+            assert raw.codes.dtype == np.uint16 and raw.codes.shape == raw.phases.shape
+            assert np.array_equal(raw.codes, np.clip(np.rint(raw.phases), 0, 65535)
+                                  .astype(np.uint16))
+            assert np.array_equal(raw.codes.astype(np.float32), raw.phases)
+            assert len(np.unique(raw.codes)) > 100                  # noisy, not a constant
+        cam.configure(SensorConfig(binning=4, output_mode="A_MINUS_B"))
+        assert cam.capture(ambient=False).codes is None            # signed: no codes

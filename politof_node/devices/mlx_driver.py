@@ -215,7 +215,9 @@ class RawCapture:
     each phase's read-out start [us]; ``host_timestamps_s``: the same on the host clock [s]
     (:class:`ClockMapper`); ``receive_times_s``: (P,) host time each phase's data arrived;
     ``sequence`` / ``ambient_sequence``: frame counters; ``attempts``: frame sets tried;
-    ``settings``: the :class:`SensorConfig` as a dict plus driver facts.
+    ``settings``: the :class:`SensorConfig` as a dict plus driver facts; ``codes``: the lit
+    phases as received, (P, H, W) uint16 (the values of ``phases``), in the unsigned
+    single-tap modes (raw A, raw B, A+B; None in the others).
     """
 
     phases: np.ndarray
@@ -237,6 +239,7 @@ class RawCapture:
     ambient_host_timestamps_s: Optional[np.ndarray] = None
     attempts: int = 1
     settings: Dict[str, Any] = field(default_factory=dict)
+    codes: Optional[np.ndarray] = None
 
     @property
     def shape(self) -> Tuple[int, int]:
@@ -837,13 +840,14 @@ class MLX75027Sensor:
         mode = cfg.output_mode
 
         def stack(frames):
-            vals = [f.values().astype(np.float32) for f, _ in frames]
-            a = np.stack(vals)
+            codes = np.stack([f.values() for f, _ in frames])
+            a = codes.astype(np.float32)
             if mode is OutputMode.RAW_AB:
-                return np.ascontiguousarray(a[..., 0::2]), np.ascontiguousarray(a[..., 1::2])
-            return a, None
+                return (np.ascontiguousarray(a[..., 0::2]), np.ascontiguousarray(a[..., 1::2]),
+                        None)
+            return a, None, codes if codes.dtype == np.uint16 else None
 
-        ph, ph_b = stack(lit)
+        ph, ph_b, codes = stack(lit)
         hdrs = [f.header for f, _ in lit]
         ts = np.array([h.timestamp_us for h in hdrs], dtype=np.int64)
         temps = [mlx.temperature_c(h.temp_code) for h in hdrs if h.flags & proto.Flag.TEMP_VALID]
@@ -858,12 +862,12 @@ class MLX75027Sensor:
             device_timestamps_us=ts,
             host_timestamps_s=np.array([self.clock.to_host_s(t) for t in ts]),
             receive_times_s=np.array([r for _, r in lit]), sequence=hdrs[0].sequence,
-            attempts=attempts,
+            attempts=attempts, codes=codes,
             settings=dict(config=cfg.to_dict(), serial=self.serial, lot_number=self.lot_number,
                           reconnects=self.reconnects, clock_skew_ppm=self.clock.skew_ppm,
                           frame_rate_hz=self._timing.frame_rate_hz))
         if amb is not None:
-            a, a_b = stack(amb)
+            a, a_b, _ = stack(amb)
             raw.ambient_phases, raw.ambient_phases_b = a, a_b
             raw.ambient_sequence = amb[0][0].header.sequence
             ats = np.array([f.header.timestamp_us for f, _ in amb], dtype=np.int64)

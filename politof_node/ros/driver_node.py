@@ -217,8 +217,10 @@ class DriverNode:
         shifts = [float((r + extra) % 360) for r in raw.reference_shifts_deg]
         if raw.temperature_c is not None:
             self.temperature = float(raw.temperature_c)
-        # raw.phases: tap A per phase (raw A), tap B (raw B: reference shift + 180 deg)
-        m = taps_msg(raw.phases, shot.ambient_sum, h, seq_id=self.seq_id,
+        # raw.phases: tap A per phase (raw A), tap B (raw B: reference shift + 180 deg); their
+        # codes as received, when the mode has them, go into the message without a conversion
+        taps = raw.phases if raw.codes is None else raw.codes
+        m = taps_msg(taps, shot.ambient_sum, h, seq_id=self.seq_id,
                      angle_commanded_deg=shot.angle_commanded_deg,
                      angle_measured_deg=shot.angle_measured_deg,
                      stage_zero_deg=self.cfg.polarizer_zero_deg, fmod_hz=raw.fmod_hz,
