@@ -8,13 +8,17 @@ reconnect state and error counters; :class:`Acquisition` runs the capture schedu
 - ``pair`` / ``list``: move to each angle of ``angles_deg`` in turn, capture the four phases
   and an ambient frame there;
 - ``continuous``: stream cross frames at the sensor's frame rate (the ambient frame of the
-  last refresh reused), and every ``parallel_every_s`` move to 0 deg, capture a parallel
-  frame and a fresh ambient, and move back (METHOD.md section 6: only sigma needs the
-  parallel frame);
+  last refresh reused), and every ``parallel_every_s`` move to 0 deg, take parallel frames
+  at rest there with a fresh ambient, and move back (METHOD.md section 6: only sigma needs
+  the parallel frame);
 - ``sweep``: the stage turns slowly and without stopping between the two angles of
   ``sweep_angles_deg`` (default 45 and 135 deg, around cross) while the sensor streams at its
-  frame rate; a capture with a fresh ambient frame is taken at each end. The processing fits
-  the scattering state over the angles seen (METHOD.md section 7);
+  frame rate; a fresh ambient frame is taken at each end. The processing fits the scattering
+  state over the angles seen (METHOD.md section 7);
+
+In both, one sensor stream runs through the moves and the stops: each move ends with an
+ambient set taken inside the stream (one frame period without a lit frame) and a frequency
+set at rest that carries it; there is no still capture, which would restart the stream.
 - ``idle``: no automatic captures.
 
 Every capture is a frequency set (``frequencies_hz``, 2-4 frequencies, default 80 / 60 / 50
