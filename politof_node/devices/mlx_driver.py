@@ -215,7 +215,9 @@ class RawCapture:
     each phase's read-out start [us]; ``host_timestamps_s``: the same on the host clock [s]
     (:class:`ClockMapper`); ``receive_times_s``: (P,) host time each phase's data arrived;
     ``sequence`` / ``ambient_sequence``: frame counters; ``attempts``: frame sets tried;
-    ``settings``: the :class:`SensorConfig` as a dict plus driver facts.
+    ``settings``: the :class:`SensorConfig` as a dict plus driver facts; ``codes``: the lit
+    phases as received, (P, H, W) uint16 (the values of ``phases``), in the unsigned
+    single-tap modes (raw A, raw B, A+B; None in the others).
     """
 
     phases: np.ndarray
@@ -237,6 +239,7 @@ class RawCapture:
     ambient_host_timestamps_s: Optional[np.ndarray] = None
     attempts: int = 1
     settings: Dict[str, Any] = field(default_factory=dict)
+    codes: Optional[np.ndarray] = None
 
     @property
     def shape(self) -> Tuple[int, int]:
@@ -837,13 +840,14 @@ class MLX75027Sensor:
         mode = cfg.output_mode
 
         def stack(frames):
-            vals = [f.values().astype(np.float32) for f, _ in frames]
-            a = np.stack(vals)
+            codes = np.stack([f.values() for f, _ in frames])
+            a = codes.astype(np.float32)
             if mode is OutputMode.RAW_AB:
-                return np.ascontiguousarray(a[..., 0::2]), np.ascontiguousarray(a[..., 1::2])
-            return a, None
+                return (np.ascontiguousarray(a[..., 0::2]), np.ascontiguousarray(a[..., 1::2]),
+                        None)
+            return a, None, codes if codes.dtype == np.uint16 else None
 
-        ph, ph_b = stack(lit)
+        ph, ph_b, codes = stack(lit)
         hdrs = [f.header for f, _ in lit]
         ts = np.array([h.timestamp_us for h in hdrs], dtype=np.int64)
         temps = [mlx.temperature_c(h.temp_code) for h in hdrs if h.flags & proto.Flag.TEMP_VALID]
@@ -858,12 +862,12 @@ class MLX75027Sensor:
             device_timestamps_us=ts,
             host_timestamps_s=np.array([self.clock.to_host_s(t) for t in ts]),
             receive_times_s=np.array([r for _, r in lit]), sequence=hdrs[0].sequence,
-            attempts=attempts,
+            attempts=attempts, codes=codes,
             settings=dict(config=cfg.to_dict(), serial=self.serial, lot_number=self.lot_number,
                           reconnects=self.reconnects, clock_skew_ppm=self.clock.skew_ppm,
                           frame_rate_hz=self._timing.frame_rate_hz))
         if amb is not None:
-            a, a_b = stack(amb)
+            a, a_b, _ = stack(amb)
             raw.ambient_phases, raw.ambient_phases_b = a, a_b
             raw.ambient_sequence = amb[0][0].header.sequence
             ats = np.array([f.header.timestamp_us for f, _ in amb], dtype=np.int64)
@@ -920,25 +924,49 @@ class MLX75027Sensor:
         self._last_set_start_us = int(self._set_start_us((amb or lit)[0][0].header))
         return raw
 
-    def frame_sets(self, timeout_s: Optional[float] = None) -> Iterator[RawCapture]:
-        """Every complete lit frame set from now on, in order (no ambient): the stream a
-        node publishes. Lost sets are skipped; DeviceTimeout if none arrives in time; an
-        unplug reconnects (``auto_reconnect``) and the stream goes on from there."""
+    def frame_sets(self, timeout_s: Optional[float] = None,
+                   ambient_wanted: Optional[Callable[[], bool]] = None
+                   ) -> Iterator[RawCapture]:
+        """Every complete lit frame set from now on, in order: the stream a node publishes.
+        Lost sets are skipped; DeviceTimeout if none arrives in time; an unplug reconnects
+        (``auto_reconnect``) and the stream goes on from there.
+
+        ``ambient_wanted()``, asked after each lit set: True holds the illumination off for
+        the next set, which becomes the ambient set of the lit set after it (that set comes
+        with ``ambient_phases``), so the stream loses one frame period, not a restart. The
+        illumination is switched right after a set's last phase arrived, in the idle time
+        before the next set starts, and is on again when the stream ends."""
         self.start()
         after = self.status().device_time_us
-        while True:
-            try:
-                lit, n = self._collect(False, after, timeout_s or self._default_timeout(),
-                                       retries=1 << 30)
-            except DeviceDisconnected as e:
-                if not self.auto_reconnect or self._closed:
-                    raise
-                self.reconnect(str(e))
-                after = self.status().device_time_us
-                continue
-            raw = self._build(lit, None, n)
-            after = self._set_start_us(lit[0][0].header) + 1
-            yield raw
+        timeout = timeout_s or self._default_timeout()
+        amb = None
+        try:
+            while True:
+                try:
+                    if not self._illumination:
+                        amb, _ = self._collect(True, after, timeout, retries=1 << 30)
+                        self.set_illumination(True)
+                        after = self._set_start_us(amb[0][0].header) + 1
+                    lit, n = self._collect(False, after, timeout, retries=1 << 30)
+                except DeviceDisconnected as e:
+                    if not self.auto_reconnect or self._closed:
+                        raise
+                    self.reconnect(str(e))
+                    after = self.status().device_time_us
+                    amb = None
+                    continue
+                after = self._set_start_us(lit[0][0].header) + 1
+                if ambient_wanted is not None and ambient_wanted():
+                    self.set_illumination(False)
+                raw = self._build(lit, amb, n)
+                amb = None
+                yield raw
+        finally:
+            if not self._illumination and self._dev is not None and not self._closed:
+                try:
+                    self.set_illumination(True)
+                except DeviceError:
+                    pass
 
 
 # --------------------------------------------------------------------------------------------
