@@ -15,22 +15,13 @@ from __future__ import annotations
 import argparse
 import os
 import sys
-import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import numpy as np  # noqa: E402
 
-
-def _cpu_ms(fn, repeat: int) -> float:
-    fn()
-    ts = []
-    for _ in range(repeat):
-        c0 = time.thread_time()
-        fn()
-        ts.append(time.thread_time() - c0)
-    return float(np.percentile(ts, 20) * 1e3)
+from politof_node.cli.timing import cpu_ms  # noqa: E402
 
 
 def main(argv=None) -> int:
@@ -60,9 +51,9 @@ def main(argv=None) -> int:
     rem = GlowRemoval(MONTE_CARLO_PSF, ctx.geometry.shape, ctx.geometry.phi0)
     zr = np.ascontiguousarray(cross.re)
     zi = np.ascontiguousarray(cross.im)
-    t_plain = _cpu_ms(lambda: plain.descatter(cross), a.repeat)
-    t_glow = _cpu_ms(lambda: glow.descatter(cross), a.repeat)
-    t_rem = _cpu_ms(lambda: rem.remove(zr, zi, state.sigma), a.repeat)
+    t_plain = cpu_ms(lambda: plain.descatter(cross), a.repeat)
+    t_glow = cpu_ms(lambda: glow.descatter(cross), a.repeat)
+    t_rem = cpu_ms(lambda: rem.remove(zr, zi, state.sigma), a.repeat)
     print(f"{w}x{h}, one core, 20th percentile of {a.repeat} runs, load average "
           f"{os.getloadavg()[0]:.2f}:")
     print(f"  robust descatter without glow removal: {t_plain:.2f} ms")

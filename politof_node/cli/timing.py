@@ -15,7 +15,7 @@ from typing import Dict, List, Tuple
 import numpy as np
 
 
-def _cpu_ms(fn, repeat: int) -> float:
+def cpu_ms(fn, repeat: int) -> float:
     fn()
     ts = []
     for _ in range(repeat):
@@ -51,9 +51,9 @@ def measure(width: int = 640, height: int = 480, repeat: int = 30,
         d = Descatterer(ctx.geometry, cal, st)
         d.set_state(base_state)
         rows.append(("defaults (politof_node.estimator)",
-                     _cpu_ms(lambda: d.descatter(cross), repeat),
-                     _cpu_ms(lambda: estimate_state(par, cross, ctx.geometry, cal, st), 5),
-                     _cpu_ms(lambda: d.set_state(base_state), 3)))
+                     cpu_ms(lambda: d.descatter(cross), repeat),
+                     cpu_ms(lambda: estimate_state(par, cross, ctx.geometry, cal, st), 5),
+                     cpu_ms(lambda: d.set_state(base_state), 3)))
         off = RobustSettings.off()
         delay = ForwardDelayTable([0.004, -0.001], 2.0)
         configs: Dict[str, RobustSettings] = {
@@ -76,10 +76,10 @@ def measure(width: int = 640, height: int = 480, repeat: int = 30,
             s = estimate_state_robust(par, cross, ctx.geometry, cal, st, rs)
             r = RobustDescatterer(ctx.geometry, cal, st, rs)
             r.set_state(s)
-            rows.append((name, _cpu_ms(lambda: r.descatter(cross), repeat),
-                         _cpu_ms(lambda: estimate_state_robust(par, cross, ctx.geometry, cal,
+            rows.append((name, cpu_ms(lambda: r.descatter(cross), repeat),
+                         cpu_ms(lambda: estimate_state_robust(par, cross, ctx.geometry, cal,
                                                                st, rs), 5),
-                         _cpu_ms(lambda: r.set_state(s), 3)))
+                         cpu_ms(lambda: r.set_state(s), 3)))
         return rows
     finally:
         cv2.setNumThreads(threads)
