@@ -314,11 +314,13 @@ def test_recorded_bag_replays_bit_identical(system, master):
                                                               "dropped parallel")}
     matched = [(m.header.stamp, image_array(m)) for m in msgs if m.header.stamp in live]
     assert len(matched) >= 5, (len(msgs), len(matched), drops)
-    # the first replayed cross frame may pair with a different parallel frame than it did
-    # live (the bag starts mid-stream), and the parallel frame that completes that pair (its
-    # depth, any_angle) then has a state the live node did not have yet; every later frame
-    # must be identical to the bit
+    # the bag starts mid-stream: until the replay has formed the pair the live node's state
+    # came from, its first frames (a cross frame paired with another parallel frame, the
+    # parallel and moving frames descattered with that state, any_angle) may differ; from
+    # the first identical frame on, every frame must be identical to the bit
     same = [np.array_equal(a, live[s], equal_nan=True) for s, a in matched]
-    assert all(same[2:]), (same, "dropped (live, replay):", drops)
+    first = same.index(True) if True in same else len(same)
+    assert first <= 4 and len(same) - first >= 3, (same, "dropped (live, replay):", drops)
+    assert all(same[first:]), (same, "dropped (live, replay):", drops)
     assert all(m.encoding == "32FC1" and m.header.frame_id == f"{NS}_optical_frame"
                for m in msgs)
