@@ -51,6 +51,15 @@ WINDOW_M = 0.02
 MAX_DEPTH_M = 14.0
 
 
+def settings(args, freqs):
+    """The benchmark's :class:`~politof_node.config.Settings` for the frequency set
+    ``freqs`` [Hz]."""
+    from politof_node.config import Settings
+    return Settings(max_depth_m=MAX_DEPTH_M, frequencies_hz=list(freqs),
+                    unwrap_backscatter_error=args.eta, dop_origin=args.dop_origin,
+                    min_amplitude_dn=args.min_amplitude)
+
+
 def corridor_world(width: int, height: int, visibility_m: float, seed: int):
     """The benchmark's open corridor (module docstring) in fog of visibility ``visibility_m``
     [m] (0: clear air)."""
@@ -101,14 +110,11 @@ def scene_world(args, V: float):
 
 
 def run_visibility(V, args, freqs):
-    from politof_node.config import Settings
     from politof_node.methods import get_method, make_context
     world, has_truth = scene_world(args, V)
     cap = world.capture(fmod_hz=freqs)
     cal = calibration(world, freqs, args.fog_start)
-    st = Settings(max_depth_m=MAX_DEPTH_M, frequencies_hz=list(freqs),
-                  unwrap_backscatter_error=args.eta, dop_origin=args.dop_origin,
-                  min_amplitude_dn=args.min_amplitude)
+    st = settings(args, freqs)
     ctx = make_context(cap, cal, st)
     gt = cap.depth_gt
     if has_truth:
@@ -177,7 +183,6 @@ def wrap_table(freq_sets, snrs, n=200_000, seed=0):
 
 def timing(args, freqs):
     """ms per depth frame of descattering + unwrapping all F frequencies on one core."""
-    from politof_node.config import Settings
     from politof_node.methods import get_method, make_context
     from politof_node.methods.ranging import frequency_pairs
     if hasattr(os, "sched_setaffinity"):
@@ -186,9 +191,7 @@ def timing(args, freqs):
     world = corridor_world(W, H, 8.0, args.seed)
     cap = world.capture(fmod_hz=freqs)
     cal = calibration(world, freqs, args.fog_start)
-    st = Settings(max_depth_m=MAX_DEPTH_M, frequencies_hz=list(freqs),
-                  unwrap_backscatter_error=args.eta, dop_origin=args.dop_origin,
-                  min_amplitude_dn=args.min_amplitude)
+    st = settings(args, freqs)
     ctx = make_context(cap, cal, st)
     m = get_method("range")
     state = m.estimate(ctx)
