@@ -158,3 +158,45 @@ def test_robust_alpha_driven_to_its_limit_is_refused_on_the_simulators_chamber(t
                      "--region", "full", "--no-alpha", *walls]) == 0
     text = capsys.readouterr().out
     assert "held-out RMSE" in text and 0.3 < load_calibration(out).k0_in_fog < 1.0
+
+
+def test_scene_alpha_with_kappa_on_its_lower_bound_is_refused(monkeypatch):
+    # the realistic simulator's chamber drives kappa to 0 (its backscatter keeps its
+    # polarization): alpha would be 1 because the bound says so, not the captures
+    from politof_node.calibration import alpha_scenes
+    real = alpha_scenes._fit
+
+    def at_zero(data, x0=(1.0, 1.5)):
+        s, k, cov, chi2 = real(data, x0)
+        return s, 1e-12, cov, chi2
+    monkeypatch.setattr(alpha_scenes, "_fit", at_zero)
+    with pytest.raises(AtBoundError, match="kappa is at the bound"):
+        calibrate_alpha_scenes(_fog_scenes(0.25, "thick", 0), load_calibration(),
+                               load_settings(), walls=SIM_WALLS)
+
+
+def test_rearming_k0_is_the_descatterer_armed_with_that_k0_bit_for_bit():
+    # the calibration's k0 searches re-arm one descatterer per alpha (robust_fit._descatter)
+    import dataclasses
+    from politof_node.estimator import RobustDescatterer, estimate_state_robust
+    from politof_node.estimator.glow import MONTE_CARLO_PSF
+    from politof_node.methods import make_context
+    cal, st = load_calibration(), load_settings()
+    ctx = make_context(World.from_params(scene=1, fog="thick", width=80, height=60,
+                                         seed=3).capture(), cal, st)
+    rs = RobustSettings(fog_test=False, glow=MONTE_CARLO_PSF)
+    s0 = estimate_state_robust(ctx.pair.parallel, ctx.pair.cross, ctx.geometry, ctx.calib,
+                               ctx.settings, rs)
+    reused = RobustDescatterer(ctx.geometry, ctx.calib, ctx.settings, rs)
+    reused.set_state(dataclasses.replace(s0, k0=0.71))
+    depths = set()
+    for k0 in (0.64, 0.70, 0.66):
+        reused.set_k0(k0)
+        fresh = RobustDescatterer(ctx.geometry, ctx.calib, ctx.settings, rs)
+        fresh.set_state(dataclasses.replace(s0, k0=k0))
+        a = reused.descatter(ctx.pair.cross)
+        b = fresh.descatter(ctx.pair.cross)
+        for f in ("depth", "amplitude", "phase", "confidence", "backscatter_amplitude"):
+            assert np.array_equal(getattr(a, f), getattr(b, f), equal_nan=True), (k0, f)
+        depths.add(np.nanmean(a.depth).item())
+    assert len(depths) == 3          # k0 does change the depth: the test can tell

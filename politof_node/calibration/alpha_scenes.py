@@ -63,6 +63,8 @@ MAX_PIXELS = 3000
 #: the largest decay rates [1/m of path] searched (a fit on them is refused)
 SIGMA_T_MAX = 50.0
 KAPPA_MAX = 200.0
+#: a decay rate below this share of its largest value is the fit's lower bound (0): refused
+AT_ZERO = 1e-6
 
 
 def phase_function(cos_theta, params=WATER_FOG_PHASE):
@@ -138,10 +140,12 @@ def _residuals(prm, data):
     return np.concatenate(out)
 
 
-def _fit(data):
-    """(sigma_t, kappa [1/m of path], their covariance, reduced chi-square)."""
+def _fit(data, x0=(1.0, 1.5)):
+    """(sigma_t, kappa [1/m of path], their covariance, reduced chi-square); ``x0`` where the
+    search starts (the jackknife's folds start from the full fit's solution, which is close
+    to theirs: fewer iterations to the same minimum)."""
     from scipy.optimize import least_squares
-    sol = least_squares(_residuals, [1.0, 1.5], args=(data,),
+    sol = least_squares(_residuals, list(x0), args=(data,),
                         bounds=([0.0, 0.0], [SIGMA_T_MAX, KAPPA_MAX]))
     n = sol.fun.size
     s2 = float(np.sum(sol.fun ** 2) / max(n - 2, 1))
@@ -212,6 +216,14 @@ def calibrate_alpha_scenes(items: Sequence[Tuple[str, Capture, object]], calib: 
     for name, v, top in (("sigma_t", sig_t, SIGMA_T_MAX), ("kappa", kap, KAPPA_MAX)):
         if v >= 0.999 * top:
             refuse_at_limit(PROCEDURE, name, v, (0.0, top))
+        if v <= AT_ZERO * top:
+            # the fit ends on its lower bound: alpha would be 1 (or 0) because the bound, not
+            # the captures, says so (on the realistic simulator's chamber kappa goes to 0:
+            # single backscatter keeps its polarization, the cross frame's fog light is
+            # multiple scattering and glow, which the DoP law does not describe)
+            refuse_at_limit(PROCEDURE, name, v, (0.0, top),
+                            "the backscatter's degree of polarization does not decay with "
+                            "the fog length as the model has it" if name == "kappa" else "")
     if not (sig_t > 0 and kap > 0):
         raise CalibrationError(PROCEDURE, f"sigma_t {sig_t:.3g} /m, kappa {kap:.3g} /m: the "
                                           "backscatter does not show the fog's decay (is there "
@@ -220,7 +232,7 @@ def calibrate_alpha_scenes(items: Sequence[Tuple[str, Capture, object]], calib: 
     folds = []
     if len(data) >= 3:
         for k in range(len(data)):
-            s, kp, c, _ = _fit([d for i, d in enumerate(data) if i != k])
+            s, kp, c, _ = _fit([d for i, d in enumerate(data) if i != k], (sig_t, kap))
             folds.append(_alpha(s, kp, c)[0])
     se = max(se_fit, jackknife_se(folds)) if folds else se_fit
     n_px = int(sum(d[0].size for d in data))

@@ -126,22 +126,63 @@ ALPHA_LIMITS = (0.02, 0.98)
 @dataclass
 class _Prepared:
     """One capture ready to descatter: its context, state (sigma depends on neither alpha
-    nor k0), reference depth [m] and scored pixels."""
+    nor k0), reference depth [m] and scored pixels; ``descatterers`` armed per (alpha,
+    delay table) and ``rmse`` per (alpha, k0, delay table) on all its scored pixels, kept
+    across the searches and the jackknife's folds (which revisit the same points: a fold
+    that leaves out a capture scores the others exactly as the full fit did)."""
 
     name: str
     ctx: object
     state: object
     ref: np.ndarray
     mask: np.ndarray
+    descatterers: dict = field(default_factory=dict)
+    rmse: dict = field(default_factory=dict)
+
+
+#: descatterers kept per capture (alpha searches visit a few dozen values once each)
+_KEEP_DESCATTERERS = 4
+
+
+def _delay_key(delay):
+    return None if delay is None else (tuple(float(c) for c in delay.coeffs_m),
+                                       float(delay.tau_max))
 
 
 def _descatter(p: _Prepared, rs, alpha: float, k0f: float, delay=None):
-    s = dataclasses.replace(p.state, alpha=alpha, sigma_i=alpha * p.state.sigma, k0=k0f)
-    cal = dataclasses.replace(p.ctx.calib, alpha=alpha)
-    d = RobustDescatterer(p.ctx.geometry, cal, p.ctx.settings,
-                          rs.with_(k0_in_fog=k0f, forward_delay=delay))
-    d.set_state(s)
-    return s, cal, d.descatter(p.ctx.pair.cross, confidence=False)
+    """(state, calibration, result) of the capture descattered with alpha, k0_in_fog and the
+    delay table: the same as a new descatterer armed with a state of that alpha and k0
+    (psi and R depend on alpha only: one descatterer per alpha, re-armed for each k0)."""
+    key = (float(alpha), _delay_key(delay))
+    hit = p.descatterers.get(key)
+    if hit is None:
+        s = dataclasses.replace(p.state, alpha=alpha, sigma_i=alpha * p.state.sigma, k0=k0f)
+        cal = dataclasses.replace(p.ctx.calib, alpha=alpha)
+        d = RobustDescatterer(p.ctx.geometry, cal, p.ctx.settings,
+                              rs.with_(k0_in_fog=k0f, forward_delay=delay))
+        d.set_state(s)
+        while len(p.descatterers) >= _KEEP_DESCATTERERS:
+            p.descatterers.pop(next(iter(p.descatterers)))
+        hit = p.descatterers[key] = (d, cal)
+    d, cal = hit
+    if not d.state.k0 == float(k0f):
+        d.set_k0(k0f)
+    return d.state, cal, d.descatter(p.ctx.pair.cross, confidence=False)
+
+
+def _rmse(p: _Prepared, rs, alpha, k0f, delay, m) -> Optional[float]:
+    """Depth RMSE [m] of one capture on its scored pixels within ``m`` (None: all of them;
+    remembered), None where it has no depth there."""
+    key = (float(alpha), float(k0f), _delay_key(delay))
+    if m is None and key in p.rmse:
+        return p.rmse[key]
+    _, _, out = _descatter(p, rs, alpha, k0f, delay)
+    ok = p.mask & np.isfinite(out.depth) & (True if m is None else m)
+    e = out.depth[ok] - p.ref[ok]
+    v = float(np.sqrt(np.mean(e * e))) if e.size else None
+    if m is None:
+        p.rmse[key] = v
+    return v
 
 
 def _score(prepared, sel, rs, alpha, k0f, delay=None) -> float:
@@ -151,11 +192,9 @@ def _score(prepared, sel, rs, alpha, k0f, delay=None) -> float:
     for p, m in zip(prepared, sel):
         if m is not None and not np.any(m):
             continue
-        _, _, out = _descatter(p, rs, alpha, k0f, delay)
-        ok = p.mask & np.isfinite(out.depth) & (True if m is None else m)
-        e = out.depth[ok] - p.ref[ok]
-        if e.size:
-            errs.append(float(np.sqrt(np.mean(e * e))))
+        v = _rmse(p, rs, alpha, k0f, delay, m)
+        if v is not None:
+            errs.append(v)
     return float(np.mean(errs)) if errs else float("nan")
 
 

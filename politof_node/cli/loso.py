@@ -37,9 +37,10 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Dict, List, Sequence
+from typing import Dict, List, Optional, Sequence
 
 import numpy as np
 
@@ -64,6 +65,9 @@ class Item:
     path: np.ndarray
     mask: np.ndarray
     shares: Dict[str, float]
+    #: {component of :data:`~politof_node.sim.realistic.SHARES`: its noise-free cross-frame
+    #: phasor (H, W) complex64 [e-/s per tap]} (None for tallies written before they were kept)
+    parts: Optional[Dict[str, np.ndarray]] = None
 
     @property
     def name(self) -> str:
@@ -83,8 +87,10 @@ def _simulate(out: Path, scene: int, width: int, height: int, photons: int,
         cap_p, tal_p = stem.with_suffix(".npz"), Path(f"{stem}_tallies.npz")
         if cap_p.exists() and tal_p.exists():
             t = np.load(tal_p, allow_pickle=False)
+            parts = ({k: t[f"z_{k}"] for k in SHARES} if all(f"z_{k}" in t for k in SHARES)
+                     else None)
             items[fog] = Item(scene, fog, load_capture(cap_p), t["surface"], t["glow"],
-                              t["path"], t["mask"], json.loads(str(t["shares"])))
+                              t["path"], t["mask"], json.loads(str(t["shares"])), parts)
             mask = t["mask"]
             continue
         world = RealisticWorld.from_params(scene=scene, fog=fog, width=width, height=height,
@@ -98,12 +104,15 @@ def _simulate(out: Path, scene: int, width: int, height: int, photons: int,
         total = sum(float(np.sum(parts[k][0][mask])) for k in SHARES)
         shares = {k: (float(np.sum(parts[k][0][mask])) / total if total > 0 else float("nan"))
                   for k in SHARES}
+        zs = {k: parts[k][1].astype(np.complex64) for k in SHARES}
         save_capture(cap_p, cap)
         np.savez_compressed(tal_p, surface=surface.astype(np.complex64),
                             glow=parts["glow"][1].astype(np.complex64),
-                            path=world.path_gt, mask=mask, shares=json.dumps(shares))
+                            path=world.path_gt, mask=mask, shares=json.dumps(shares),
+                            **{f"z_{k}": v for k, v in zs.items()})
         items[fog] = Item(scene, fog, cap, surface.astype(np.complex64),
-                          parts["glow"][1].astype(np.complex64), world.path_gt, mask, shares)
+                          parts["glow"][1].astype(np.complex64), world.path_gt, mask, shares,
+                          zs)
     return items
 
 
@@ -129,32 +138,48 @@ def fit_psf(items: Sequence[Item], calib, settings, rs):
     return fit_glow_psf(samples)
 
 
-def _calibrated(items: Sequence[Item], calib, settings, rs, log):
-    """(calibration, robust options) from the documented protocol (docs/CALIBRATION.md) on
-    ``items`` (foggy captures, geometric depth as reference, the chamber's walls named):
-    ``calibrate alpha --scenes``, then ``calibrate robust --no-alpha`` with that alpha. A
-    step that refuses or doubts its fit writes nothing: the calibration before it is kept."""
-    from ..calibration.alpha_scenes import calibrate_alpha_scenes
+def _step(name, run, cal, log):
+    """``run(cal)``'s calibration applied to ``cal``, or ``cal`` itself when the step refuses
+    or doubts its fit (nothing written)."""
     from ..calibration.common import CalibrationError
+    try:
+        res = run(cal)
+        if res.doubts:
+            log(f"  calibrate {name} doubted ({'; '.join(res.doubts)}): nothing written")
+            return cal, res
+        return res.apply(cal), res                  # validated: a bad value is refused here
+    except CalibrationError as e:
+        log(f"  calibrate {name} refused ({e}): nothing written")
+        return cal, None
+
+
+def _uses(items: Sequence[Item]):
+    return [(it.name, it.capture, it.capture.depth_gt) for it in items]
+
+
+def _alpha_step(items: Sequence[Item], calib, settings, log):
+    """``calibrate alpha --scenes`` on ``items`` (foggy captures, geometric depth as
+    reference, the chamber's walls named): (calibration, result or None)."""
+    from ..calibration.alpha_scenes import calibrate_alpha_scenes
+    from ..calibration.scoring import WallPlane
+    walls = [WallPlane.parse(w) for w in CHAMBER_WALLS]
+    return _step("alpha", lambda c: calibrate_alpha_scenes(_uses(items), c, settings,
+                                                           walls=walls), calib, log)
+
+
+def _calibrated(items: Sequence[Item], cal_alpha, settings, rs, log):
+    """(calibration, robust options, result or None) from ``calibrate robust --no-alpha`` on
+    ``items`` after the alpha step (:func:`_alpha_step`, whose calibration ``cal_alpha`` is):
+    the documented protocol (docs/CALIBRATION.md). A step that refuses or doubts its fit
+    writes nothing: the calibration before it is kept."""
     from ..calibration.robust import calibrate_robust
     from ..calibration.scoring import WallPlane
     from ..estimator import robust_settings_for
     walls = [WallPlane.parse(w) for w in CHAMBER_WALLS]
-    use = [(it.name, it.capture, it.capture.depth_gt) for it in items]
-    cal = calib
-    steps = (("alpha", lambda c: calibrate_alpha_scenes(use, c, settings, walls=walls)),
-             ("robust", lambda c: calibrate_robust(use, c, settings, rs=rs, fit_alpha=False,
-                                                   walls=walls)))
-    for name, step in steps:
-        try:
-            res = step(cal)
-            if res.doubts:
-                log(f"  calibrate {name} doubted ({'; '.join(res.doubts)}): nothing written")
-                continue
-            cal = res.apply(cal)                    # validated: a bad value is refused here
-        except CalibrationError as e:
-            log(f"  calibrate {name} refused ({e}): nothing written")
-    return cal, robust_settings_for(cal)
+    cal, res = _step("robust", lambda c: calibrate_robust(_uses(items), c, settings, rs=rs,
+                                                          fit_alpha=False, walls=walls),
+                     cal_alpha, log)
+    return cal, robust_settings_for(cal), res
 
 
 #: the chamber's side walls, floor and ceiling as ``--walls`` names them (docs/CALIBRATION.md)
@@ -168,6 +193,14 @@ def _rmse_cm(depth, it: Item) -> float:
     return float(np.sqrt(np.mean(e * e)) * 100) if e.size else float("nan")
 
 
+def _figures(res):
+    """{quantity: [value, standard uncertainty or None, note]} of a step's result; None when
+    the step refused (nothing written)."""
+    if res is None:
+        return None
+    return {m.name: [m.value, m.sigma, m.note] for m in res.measured}
+
+
 def run_fold(held: int, data: Dict[int, Dict[str, Item]], calib, settings, log=print):
     """Scores of the held-out scene's captures: {fog: {method: RMSE cm}} and the fold's
     constants."""
@@ -178,9 +211,10 @@ def run_fold(held: int, data: Dict[int, Dict[str, Item]], calib, settings, log=p
     others = [it for s, per in data.items() if s != held and np.any(per["none"].mask)
               for f, it in per.items() if f != "none"]
     base = robust_settings_for(calib)
-    cal_r, rs_r = _calibrated(others, calib, settings, base, log)
-    psf, unexplained = fit_psf(others, calib, settings, base)
-    cal_g, rs_g = _calibrated(others, calib, settings, base.with_(glow=psf), log)
+    cal_a, res_a = _alpha_step(others, calib, settings, log)
+    cal_r, rs_r, res_r = _calibrated(others, cal_a, settings, base, log)
+    psf, unexplained = fit_psf(others, cal_a, settings, base)
+    cal_g, rs_g, res_g = _calibrated(others, cal_a, settings, base.with_(glow=psf), log)
     rs_g = rs_g.with_(glow=psf)
     scores = {}
     for fog, it in data[held].items():
@@ -192,10 +226,13 @@ def run_fold(held: int, data: Dict[int, Dict[str, Item]], calib, settings, log=p
                "robust-glow": _rmse_cm(run_robust(make_context(it.capture, cal_g, settings),
                                                   rs_g).depth, it)}
         scores[fog] = row
-    consts = {"robust": {"alpha": cal_r.alpha, "k0_in_fog": cal_r.k0_in_fog,
-                         "delay": list(cal_r.forward_delay_coeffs_m)},
+    consts = {"alpha": _figures(res_a),
+              "robust": {"alpha": cal_r.alpha, "k0_in_fog": cal_r.k0_in_fog,
+                         "delay": list(cal_r.forward_delay_coeffs_m),
+                         "fit": _figures(res_r)},
               "robust-glow": {"alpha": cal_g.alpha, "k0_in_fog": cal_g.k0_in_fog,
                               "delay": list(cal_g.forward_delay_coeffs_m),
+                              "fit": _figures(res_g),
                               "psf": {"coeffs": list(psf.coeffs), "tau_max": psf.tau_max,
                                       "radius_px_vga": psf.radius_px_vga,
                                       "unexplained": unexplained}}}
@@ -229,6 +266,100 @@ def error_split(held: int, fog: str, mask, fold, settings, width: int, height: i
             row[label] = float(np.sqrt(np.mean(e * e)) * 100) if e.size else float("nan")
         out[m] = row
     return out
+
+
+#: the oracle's exact removals: (label, components removed from the noise-free cross light)
+ORACLE_REMOVALS = (
+    ("all light (noise-free cross)", ()),
+    ("- backscatter", ("backscatter",)),
+    ("- glow", ("glow",)),
+    ("- forward", ("forward",)),
+    ("- interreflection", ("interreflection",)),
+    ("- backscatter - glow", ("backscatter", "glow")),
+    ("- every fog component (direct + interreflection)", ("backscatter", "glow", "forward")),
+    ("direct only", ("backscatter", "glow", "forward", "interreflection")),
+)
+
+
+def _depth_of_phasor(z, geometry) -> np.ndarray:
+    """Depth [m] (H, W) of noise-free phasors ``z`` (true path phase: the simulator's
+    sensor has no phase offset) through the capture's geometry."""
+    return np.asarray(geometry.depth_from_phase(geometry.unwrap_phase(z)), np.float64)
+
+
+def oracle_budget(it: Item, calib, settings) -> Dict[str, float]:
+    """{removal label of :data:`ORACLE_REMOVALS`: RMSE [cm] on the object pixels against the
+    geometric depth} of the depth of the noise-free cross-frame light (the Monte Carlo's
+    tallies) with those components removed exactly: what is left when an estimator removes
+    each component perfectly, and nothing else."""
+    from ..methods import make_context
+    g = make_context(it.capture, calib, settings).geometry
+    out = {}
+    for label, removed in ORACLE_REMOVALS:
+        z = sum(it.parts[k].astype(np.complex128) for k in it.parts if k not in removed)
+        out[label] = _rmse_cm(_depth_of_phasor(z, g), it)
+    return out
+
+
+#: the terms of :func:`error_attribution`, in the order they are printed
+TERMS = ("backscatter", "glow", "forward", "interreflection", "noise", "corrections")
+
+
+def error_attribution(it: Item, cal, rs, settings) -> Dict[str, object]:
+    """What the estimator's remaining depth error on the object pixels is made of.
+
+    The estimator's target phasor is ``x = m - A u - g_hat`` (the cross phasor, its
+    backscatter estimate, its glow estimate when ``rs.glow``); the true one is ``k d`` (the
+    direct light of the tallies, ``k`` the complex factor from e-/s to the frame's DN,
+    fitted over the object pixels). ``x - k d`` is exactly the sum of: backscatter left
+    (``k b - A u``), glow left (``k g - g_hat``), forward light (``k f``), interreflections
+    (``k i``) and noise (``m - k z``, z every component). Each term alone moves the phase by
+    ``angle(1 + term / (k d))``, i.e. the depth by ``e_j``; ``corrections`` is what the path
+    corrections (forward delay, wiggling) add after the phase. Returns {term: (RMSE [cm],
+    mean [cm])} on the object pixels, ``total`` the estimator's own (RMSE, mean),
+    ``first_order`` the (RMSE, mean) of the sum of the terms (the rest is their
+    non-linearity), ``k`` (|k|, arg k [rad]) and the noise fit's relative residual."""
+    from ..estimator import RobustDescatterer, estimate_state_robust
+    from ..methods import make_context
+    ctx = make_context(it.capture, cal, settings)
+    g = ctx.geometry
+    cross = ctx.pair.cross
+    st = estimate_state_robust(ctx.pair.parallel, cross, g, ctx.calib, ctx.settings, rs)
+    d = RobustDescatterer(g, ctx.calib, ctx.settings, rs)
+    d.set_state(st)
+    out = d.descatter(cross, confidence=False)
+    m = cross.z.astype(np.complex128)
+    x = out.amplitude.astype(np.float64) * np.exp(1j * out.phase.astype(np.float64))
+    Au = np.zeros_like(m)
+    if d.active:
+        Au = out.backscatter_amplitude * np.exp(1j * out.backscatter_phase.astype(np.float64))
+    g_hat = m - Au - x                                   # 0 without glow removal
+    P = {k: v.astype(np.complex128) for k, v in it.parts.items()}
+    z = sum(P.values())
+    mask = it.mask & np.isfinite(out.depth) & np.isfinite(it.capture.depth_gt)
+    k = complex(np.sum(m[mask] * np.conj(z[mask])) / np.sum(np.abs(z[mask]) ** 2))
+    kd = k * P["direct"]
+    terms = {"backscatter": k * P["backscatter"] - Au, "glow": k * P["glow"] - g_hat,
+             "forward": k * P["forward"], "interreflection": k * P["interreflection"],
+             "noise": m - k * z}
+    gt = it.capture.depth_gt
+    phi_d = g.phase_from_depth(gt)
+    res = {}
+    first = np.zeros(gt.shape)
+    for name, r in terms.items():
+        e = np.asarray(g.depth_from_phase(phi_d + np.angle(1 + r / kd)), np.float64) - gt
+        first += e
+        res[name] = e
+    phase_depth = np.asarray(g.depth_from_phase(out.phase), np.float64)
+    res["corrections"] = out.depth - phase_depth
+    first += res["corrections"]
+    stats = (lambda e: (float(np.sqrt(np.mean(e[mask] ** 2)) * 100),
+                        float(np.mean(e[mask]) * 100)))
+    rel = float(np.sqrt(np.sum(np.abs(terms["noise"][mask]) ** 2)
+                        / np.sum(np.abs(m[mask]) ** 2)))
+    return {**{n: stats(res[n]) for n in TERMS}, "total": stats(out.depth - gt),
+            "first_order": stats(first), "k": (abs(k), float(np.angle(k))),
+            "noise_relative": rel}
 
 
 def summarize(scores: Dict[int, Dict[str, Dict[str, float]]]):
@@ -269,6 +400,11 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--fit-psf", action="store_true",
                     help="fit the glow PSF on every scene given, print it and stop")
+    ap.add_argument("--budget", action="store_true",
+                    help="also the oracle error budget (the noise-free cross light with each "
+                         "component removed exactly) and the split of the calibrated "
+                         "methods' remaining error into backscatter, glow, forward, "
+                         "interreflection, noise and the path corrections")
     ap.add_argument("--split", action="store_true",
                     help="also render every foggy capture without sensor noise, and without "
                          "noise and glow, and score the calibrated methods on them")
@@ -293,8 +429,10 @@ def main(argv=None) -> int:
         print(f"scene {s}: no object pixels (left out)")
     scores, consts = {}, {}
     for s in scored:
+        t0 = time.process_time()
         scores[s], consts[s] = run_fold(s, data, calib, settings)
-        print(f"fold {s}: " + "; ".join(
+        consts[s]["cpu_s"] = time.process_time() - t0
+        print(f"fold {s} ({consts[s]['cpu_s']:.0f} s CPU): " + "; ".join(
             f"{f} " + " ".join(f"{scores[s][f][m]:.2f}" for m in METHODS) for f in FOGS),
             flush=True)
     split = {}
@@ -304,6 +442,18 @@ def main(argv=None) -> int:
                 split.setdefault(f, []).append(error_split(
                     s, f, data[s][f].mask, consts[s], settings, a.size[0], a.size[1],
                     a.photons, a.seed))
+    budget, attribution = {}, {}
+    if a.budget:
+        for s in scored:
+            for f in FOGS:
+                it = data[s][f]
+                if it.parts is None:
+                    raise SystemExit(f"{it.name}: its tallies predate the components; "
+                                     "simulate again into an empty --out")
+                budget.setdefault(f, []).append(oracle_budget(it, calib, settings))
+                for m_, (cal, rs) in consts[s]["calibrations"].items():
+                    attribution.setdefault(f, {}).setdefault(m_, []).append(
+                        error_attribution(it, cal, rs, settings))
     for s in scored:
         consts[s].pop("calibrations")
     mean, checks = summarize(scores)
@@ -345,10 +495,34 @@ def main(argv=None) -> int:
                 split_mean.setdefault(f, {})[m] = v
                 print(f"| {f} | {m} | {v['noisy']:.2f} | {v['noise-free']:.2f} | "
                       f"{v['noise-free, no glow']:.2f} |")
+    budget_mean, attribution_mean = {}, {}
+    if budget:
+        print("\nOracle: RMSE [cm] of the noise-free cross light with components removed "
+              "exactly (Monte Carlo tallies, object pixels, geometric depth, mean over scenes)")
+        labels = [lab for lab, _ in ORACLE_REMOVALS]
+        print("| removed | " + " | ".join(FOGS) + " |")
+        print("|---|" + "---|" * len(FOGS))
+        for lab in labels:
+            budget_mean[lab] = {f: float(np.mean([b[lab] for b in budget[f]])) for f in FOGS}
+            print(f"| {lab} | " + " | ".join(f"{budget_mean[lab][f]:.2f}" for f in FOGS) + " |")
+        print("\nThe calibrated methods' remaining error by term: RMSE [cm] (mean [cm]) of "
+              "each term alone, mean over scenes")
+        cols = ("total", "first_order") + TERMS
+        print("| density | method | " + " | ".join(cols) + " |")
+        print("|---|---|" + "---|" * len(cols))
+        for f in FOGS:
+            for m_, rows in attribution[f].items():
+                v = {c: [float(np.mean([r[c][j] for r in rows])) for j in (0, 1)] for c in cols}
+                attribution_mean.setdefault(f, {})[m_] = v
+                print(f"| {f} | {m_} | " + " | ".join(
+                    f"{v[c][0]:.2f} ({v[c][1]:+.2f})" for c in cols) + " |")
+        ks = [r["k"][1] for f in FOGS for rows in attribution[f].values() for r in rows]
+        print(f"(frame/tally factor: arg k within {min(ks):+.4f} .. {max(ks):+.4f} rad)")
     (out / "loso.json").write_text(json.dumps(
         {"scores": {str(s): v for s, v in scores.items()}, "mean": mean,
          "constants": {str(s): v for s, v in consts.items()},
          "checks": [list(c) for c in checks], "split": split_mean,
+         "budget": budget_mean, "attribution": attribution_mean,
          "shares": {f: {k: float(np.mean([data[s][f].shares[k] for s in scored]))
                         for k in SHARES} for f in FOGS}}, indent=1, default=float))
     return 0

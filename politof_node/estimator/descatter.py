@@ -20,6 +20,7 @@ per-pixel pass exists twice: the numpy expressions here (and in
 """
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from typing import Callable, List, Optional
 
@@ -428,6 +429,17 @@ class RobustDescatterer(Descatterer):
         self._set_noise_constants()
         if self.robust.truncate_iterations > 0:
             self._tab = self._build_table(state)
+
+    def set_k0(self, k0: float) -> None:
+        """Re-arm with the current state and another k0 of eq. (16): what ``set_state`` with
+        the state's copy of that k0 gives, bit for bit (psi, R and the truncation table do
+        not depend on k0, so they are kept instead of recomputed). The calibration's
+        searches over ``k0_in_fog`` (:mod:`politof_node.calibration.robust_fit`) use it."""
+        if not self.active:
+            return
+        self.state = dataclasses.replace(self.state, k0=float(k0))
+        self._k0 = np.float32(self.state.k0)
+        self._set_noise_constants()
 
     def _build_table(self, state: ScatteringState):
         """cos, sin of (psi - phi0) and R on a grid of (phi0, phi_end) as one 3-channel
