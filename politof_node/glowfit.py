@@ -59,10 +59,13 @@ def _basis(sample: GlowSample, sigma_px: float, degree: int) -> List[np.ndarray]
 RADII_PX_VGA = tuple(float(round(2 * 2 ** (k / 2), 1)) for k in range(14))
 
 
-def fit_glow_psf(samples: Sequence[GlowSample], radii_px_vga=RADII_PX_VGA, degree: int = 2):
+def fit_glow_psf(samples: Sequence[GlowSample], radii_px_vga=RADII_PX_VGA, degree: int = 2,
+                 gauge: str = "sigma", energy_scale_dn: float = 60.0):
     """The :class:`GlowPSF` that explains the samples' glow best: for each kernel width of
     ``radii_px_vga`` [px at 640 px width] the least-squares coefficients, then the width with
     the smallest residual. Returns (psf, share of the glow power it leaves unexplained).
+    ``gauge``, ``energy_scale_dn``: the PSF's density gauge (:class:`GlowPSF`), the one the
+    samples' ``tau`` were computed with.
     A best width at either end of the grid is an error (the grid, not the glow, would decide
     it)."""
     if not samples:
@@ -90,4 +93,5 @@ def fit_glow_psf(samples: Sequence[GlowSample], radii_px_vga=RADII_PX_VGA, degre
                          f"grid {min(radii_px_vga):g}-{max(radii_px_vga):g} px")
     lit = np.concatenate([s.tau[np.abs(s.surface) > 0] for s in samples])
     tau_max = float(np.percentile(lit, 99)) if lit.size else 0.0
-    return GlowPSF(tuple(float(v) for v in c), tau_max, float(r)), res
+    return GlowPSF(tuple(float(v) for v in c), tau_max, float(r), gauge,
+                   float(energy_scale_dn)), res

@@ -76,6 +76,45 @@ def test_glow_option_is_validated_and_round_trips():
         GlowPSF((0.5,), 1.0, 0.0)
 
 
+def test_density_gauge_of_the_psf():
+    # tau = density * (phi_T - phi0): the state's sigma, or its polarized backscatter energy
+    # over a scale (the gauge that tracks the fog's density, docs/REALISTIC_FOG.md section 8)
+    from types import SimpleNamespace
+    st = SimpleNamespace(sigma=0.45, backscatter_energy=30.0)
+    assert GlowPSF((0.5,), 1.0).density(st) == 0.45
+    assert GlowPSF((0.5,), 1.0, gauge="energy", energy_scale_dn=60.0).density(st) == 0.5
+    rs = robust_settings_for(Calibration(), {"glow": {"coeffs": [0.5], "tau_max": 1.0,
+                                                      "gauge": "energy",
+                                                      "energy_scale_dn": 40.0}})
+    assert rs.glow.gauge == "energy" and rs.glow.density(st) == 0.75
+    with pytest.raises(ConfigError, match="gauge"):
+        GlowPSF((0.5,), 1.0, gauge="density")
+    with pytest.raises(ConfigError, match="energy_scale_dn"):
+        GlowPSF((0.5,), 1.0, gauge="energy", energy_scale_dn=0.0)
+
+
+def test_the_descatterer_removes_glow_with_the_psf_gauge():
+    # the same PSF with the energy gauge at a scale that gives the state's sigma back removes
+    # exactly the same glow; another scale removes another amount
+    cal, st = Calibration(), Settings()
+    w = World.from_params(scene=0, fog="thick", width=80, height=60, seed=2)
+    ctx = make_context(w.capture(), cal, st)
+    rs = RobustSettings(fog_test=False, glow=PSF)
+    from politof_node.estimator import RobustDescatterer, estimate_state_robust
+    state = estimate_state_robust(ctx.pair.parallel, ctx.pair.cross, ctx.geometry, ctx.calib,
+                                  ctx.settings, rs)
+    out = {}
+    for name, scale in (("sigma", None), ("same", state.backscatter_energy / state.sigma),
+                        ("half", 2 * state.backscatter_energy / state.sigma)):
+        psf = PSF if scale is None else dataclasses.replace(PSF, gauge="energy",
+                                                            energy_scale_dn=float(scale))
+        d = RobustDescatterer(ctx.geometry, ctx.calib, ctx.settings, rs.with_(glow=psf))
+        d.set_state(state)
+        out[name] = d.descatter(ctx.pair.cross, confidence=False).depth
+    np.testing.assert_allclose(out["same"], out["sigma"], rtol=0, atol=2e-6)
+    assert np.nanmax(np.abs(out["half"] - out["sigma"])) > 1e-3
+
+
 def _depolarizing(scene: int):
     s = make_scene(scene)
     s.objects = [dataclasses.replace(o, dop=0.0) for o in s.objects]

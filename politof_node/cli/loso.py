@@ -116,9 +116,11 @@ def _simulate(out: Path, scene: int, width: int, height: int, photons: int,
     return items
 
 
-def fit_psf(items: Sequence[Item], calib, settings, rs):
+def fit_psf(items: Sequence[Item], calib, settings, rs, gauge: str = "sigma"):
     """The glow PSF fitted to the tallies of foggy ``items``, with each capture's optical depth
-    from its own robust state (options ``rs``, fog test off). Returns (psf, unexplained)."""
+    from its own robust state (options ``rs``, fog test off) and the density ``gauge``
+    (:class:`~politof_node.estimator.glow.GlowPSF`). Returns (psf, unexplained)."""
+    from ..estimator.glow import GlowPSF
     from ..estimator import estimate_state_robust
     from ..glowfit import GlowSample, fit_glow_psf
     from ..methods import make_context
@@ -131,11 +133,12 @@ def fit_psf(items: Sequence[Item], calib, settings, rs):
         if not st.valid:
             continue
         phi_t = phase_rad_from_path_m(np.asarray(it.path, np.float64), FMOD_HZ)
-        tau = np.where(np.isfinite(phi_t), st.sigma * (phi_t - ctx.geometry.phi0), 0.0)
+        density = GlowPSF(gauge=gauge).density(st)
+        tau = np.where(np.isfinite(phi_t), density * (phi_t - ctx.geometry.phi0), 0.0)
         samples.append(GlowSample(surface=it.surface.astype(np.complex128),
                                   glow=it.glow.astype(np.complex128),
                                   tau=np.maximum(tau, 0.0)))
-    return fit_glow_psf(samples)
+    return fit_glow_psf(samples, gauge=gauge)
 
 
 def _step(name, run, cal, log):
@@ -201,7 +204,8 @@ def _figures(res):
     return {m.name: [m.value, m.sigma, m.note] for m in res.measured}
 
 
-def run_fold(held: int, data: Dict[int, Dict[str, Item]], calib, settings, log=print):
+def run_fold(held: int, data: Dict[int, Dict[str, Item]], calib, settings, log=print,
+             gauge: str = "sigma"):
     """Scores of the held-out scene's captures: {fog: {method: RMSE cm}} and the fold's
     constants."""
     from ..estimator import robust_settings_for
@@ -213,7 +217,7 @@ def run_fold(held: int, data: Dict[int, Dict[str, Item]], calib, settings, log=p
     base = robust_settings_for(calib)
     cal_a, res_a = _alpha_step(others, calib, settings, log)
     cal_r, rs_r, res_r = _calibrated(others, cal_a, settings, base, log)
-    psf, unexplained = fit_psf(others, cal_a, settings, base)
+    psf, unexplained = fit_psf(others, cal_a, settings, base, gauge)
     cal_g, rs_g, res_g = _calibrated(others, cal_a, settings, base.with_(glow=psf), log)
     rs_g = rs_g.with_(glow=psf)
     scores = {}
@@ -235,6 +239,7 @@ def run_fold(held: int, data: Dict[int, Dict[str, Item]], calib, settings, log=p
                               "fit": _figures(res_g),
                               "psf": {"coeffs": list(psf.coeffs), "tau_max": psf.tau_max,
                                       "radius_px_vga": psf.radius_px_vga,
+                                      "gauge": psf.gauge,
                                       "unexplained": unexplained}}}
     consts["calibrations"] = {"robust": (cal_r, rs_r), "robust-glow": (cal_g, rs_g)}
     return scores, consts
@@ -311,14 +316,17 @@ def error_attribution(it: Item, cal, rs, settings) -> Dict[str, object]:
     The estimator's target phasor is ``x = m - A u - g_hat`` (the cross phasor, its
     backscatter estimate, its glow estimate when ``rs.glow``); the true one is ``k d`` (the
     direct light of the tallies, ``k`` the complex factor from e-/s to the frame's DN,
-    fitted over the object pixels). ``x - k d`` is exactly the sum of: backscatter left
-    (``k b - A u``), glow left (``k g - g_hat``), forward light (``k f``), interreflections
-    (``k i``) and noise (``m - k z``, z every component). Each term alone moves the phase by
-    ``angle(1 + term / (k d))``, i.e. the depth by ``e_j``; ``corrections`` is what the path
-    corrections (forward delay, wiggling) add after the phase. Returns {term: (RMSE [cm],
-    mean [cm])} on the object pixels, ``total`` the estimator's own (RMSE, mean),
-    ``first_order`` the (RMSE, mean) of the sum of the terms (the rest is their
-    non-linearity), ``k`` (|k|, arg k [rad]) and the noise fit's relative residual."""
+    fitted over the object pixels). ``x - k d`` is exactly the sum of the terms: backscatter
+    left (``k b - A u``), glow left (``k g - g_hat``), forward light (``k f``),
+    interreflections (``k i``) and noise (``m - k z``, z every component). The phase error
+    ``delta = angle(x / (k d))`` has ``tan(delta) = sum_j Im(t_j conj(k d)) / Re(x conj(k
+    d))``: each term's share of it is its part of the sum in the numerator, which adds up to
+    delta exactly; its depth error is that phase times the depth's slope in phase. The
+    ``corrections`` term is what the path corrections (forward delay, wiggling) add after
+    the phase. Returns {term: (RMSE [cm], mean [cm])} of each term on the object pixels,
+    ``total`` the estimator's own, ``sum`` that of the terms' sum (equal to ``total`` but for
+    the depth's curvature in phase), ``k`` (|k|, arg k [rad]), ``noise_relative`` the noise
+    term's power over the frame's."""
     from ..estimator import RobustDescatterer, estimate_state_robust
     from ..methods import make_context
     ctx = make_context(it.capture, cal, settings)
@@ -336,29 +344,29 @@ def error_attribution(it: Item, cal, rs, settings) -> Dict[str, object]:
     g_hat = m - Au - x                                   # 0 without glow removal
     P = {k: v.astype(np.complex128) for k, v in it.parts.items()}
     z = sum(P.values())
-    mask = it.mask & np.isfinite(out.depth) & np.isfinite(it.capture.depth_gt)
+    gt = it.capture.depth_gt
+    mask = it.mask & np.isfinite(out.depth) & np.isfinite(gt)
     k = complex(np.sum(m[mask] * np.conj(z[mask])) / np.sum(np.abs(z[mask]) ** 2))
     kd = k * P["direct"]
     terms = {"backscatter": k * P["backscatter"] - Au, "glow": k * P["glow"] - g_hat,
              "forward": k * P["forward"], "interreflection": k * P["interreflection"],
              "noise": m - k * z}
-    gt = it.capture.depth_gt
-    phi_d = g.phase_from_depth(gt)
-    res = {}
-    first = np.zeros(gt.shape)
-    for name, r in terms.items():
-        e = np.asarray(g.depth_from_phase(phi_d + np.angle(1 + r / kd)), np.float64) - gt
-        first += e
-        res[name] = e
-    phase_depth = np.asarray(g.depth_from_phase(out.phase), np.float64)
-    res["corrections"] = out.depth - phase_depth
-    first += res["corrections"]
+    phi_d = g.phase_from_depth(np.where(np.isfinite(gt), gt, 1.0))
+    eps = 1e-3
+    slope = (np.asarray(g.depth_from_phase(phi_d + eps), np.float64)
+             - np.asarray(g.depth_from_phase(phi_d - eps), np.float64)) / (2 * eps)
+    inphase = np.real(x * np.conj(kd))
+    delta = np.angle(x * np.conj(kd))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        scale = np.where(np.abs(delta) > 1e-9, delta / np.tan(delta), 1.0) / inphase
+    res = {n: np.imag(r * np.conj(kd)) * scale * slope for n, r in terms.items()}
+    res["corrections"] = out.depth - np.asarray(g.depth_from_phase(out.phase), np.float64)
     stats = (lambda e: (float(np.sqrt(np.mean(e[mask] ** 2)) * 100),
                         float(np.mean(e[mask]) * 100)))
     rel = float(np.sqrt(np.sum(np.abs(terms["noise"][mask]) ** 2)
                         / np.sum(np.abs(m[mask]) ** 2)))
     return {**{n: stats(res[n]) for n in TERMS}, "total": stats(out.depth - gt),
-            "first_order": stats(first), "k": (abs(k), float(np.angle(k))),
+            "sum": stats(sum(res[n] for n in TERMS)), "k": (abs(k), float(np.angle(k))),
             "noise_relative": rel}
 
 
@@ -400,6 +408,9 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--fit-psf", action="store_true",
                     help="fit the glow PSF on every scene given, print it and stop")
+    ap.add_argument("--gauge", default="sigma", choices=("sigma", "energy"),
+                    help="the glow PSF's density gauge (GlowPSF.gauge): the state's sigma "
+                         "(default) or its polarized backscatter energy")
     ap.add_argument("--budget", action="store_true",
                     help="also the oracle error budget (the noise-free cross light with each "
                          "component removed exactly) and the split of the calibrated "
@@ -419,7 +430,8 @@ def main(argv=None) -> int:
         print(f"scene {s}: captures ready", flush=True)
     if a.fit_psf:
         items = [it for per in data.values() for f, it in per.items() if f != "none"]
-        psf, unexplained = fit_psf(items, calib, settings, robust_settings_for(calib))
+        psf, unexplained = fit_psf(items, calib, settings, robust_settings_for(calib),
+                                   a.gauge)
         print(f"glow PSF on scenes {a.scenes}: coeffs {[round(c, 4) for c in psf.coeffs]}, "
               f"tau_max {psf.tau_max:.3f}, radius {psf.radius_px_vga:g} px at VGA; "
               f"{100 * unexplained:.1f} % of the glow power unexplained")
@@ -430,7 +442,7 @@ def main(argv=None) -> int:
     scores, consts = {}, {}
     for s in scored:
         t0 = time.process_time()
-        scores[s], consts[s] = run_fold(s, data, calib, settings)
+        scores[s], consts[s] = run_fold(s, data, calib, settings, gauge=a.gauge)
         consts[s]["cpu_s"] = time.process_time() - t0
         print(f"fold {s} ({consts[s]['cpu_s']:.0f} s CPU): " + "; ".join(
             f"{f} " + " ".join(f"{scores[s][f][m]:.2f}" for m in METHODS) for f in FOGS),
@@ -507,7 +519,7 @@ def main(argv=None) -> int:
             print(f"| {lab} | " + " | ".join(f"{budget_mean[lab][f]:.2f}" for f in FOGS) + " |")
         print("\nThe calibrated methods' remaining error by term: RMSE [cm] (mean [cm]) of "
               "each term alone, mean over scenes")
-        cols = ("total", "first_order") + TERMS
+        cols = ("total", "sum") + TERMS
         print("| density | method | " + " | ".join(cols) + " |")
         print("|---|---|" + "---|" * len(cols))
         for f in FOGS:

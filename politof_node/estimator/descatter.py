@@ -638,7 +638,7 @@ class RobustDescatterer(Descatterer):
                 ur, ui, R = self._lookup(pe)
         psi = self._psi if iters == 0 else np.arctan2(ui, ur).astype(np.float32)
         if self._glow is not None:
-            zr, zi = self._glow.remove(zr, zi, self.state.sigma)
+            zr, zi = self._glow.remove(zr, zi, self.robust.glow.density(self.state))
         return Removal(A=A, zr=zr, zi=zi, m2=m2, flags=nob.view(np.uint8) << 3,  # NO_BACKSCATTER
                        psi=psi, state=self.state, confidence=self._noise_confidence, noise=wsum)
 

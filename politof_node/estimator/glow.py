@@ -40,6 +40,10 @@ import numpy as np
 from ..config import ConfigError
 
 
+#: the density gauges of :attr:`GlowPSF.gauge`
+GAUGES = ("sigma", "energy")
+
+
 @dataclass(frozen=True)
 class GlowPSF:
     """The fog's point spread of target light.
@@ -52,6 +56,14 @@ class GlowPSF:
     coeffs: Sequence[float] = field(default_factory=tuple)
     tau_max: float = 0.0
     radius_px_vga: float = 8.0
+    #: what gauges the fog's density in ``tau = density * (phi_T - phi0)``: ``"sigma"`` the
+    #: state's sigma [1/rad]; ``"energy"`` the state's polarized backscatter energy (mean
+    #: |z_d| over the frame [DN], :attr:`~.state.ScatteringState.backscatter_energy`) over
+    #: ``energy_scale_dn``, which tracks the density where sigma does not
+    #: (docs/REALISTIC_FOG.md section 8; a constant of the rig's source, exposure and gain,
+    #: like the fitted coefficients)
+    gauge: str = "sigma"
+    energy_scale_dn: float = 60.0
 
     def __post_init__(self):
         if not all(np.isfinite(c) for c in self.coeffs):
@@ -59,6 +71,17 @@ class GlowPSF:
         if not (self.tau_max >= 0 and self.radius_px_vga > 0):
             raise ConfigError("glow: tau_max must be >= 0 and radius_px_vga > 0, got "
                               f"{self.tau_max}, {self.radius_px_vga}")
+        if self.gauge not in GAUGES:
+            raise ConfigError(f"glow: gauge one of {', '.join(GAUGES)}, got {self.gauge!r}")
+        if not self.energy_scale_dn > 0:
+            raise ConfigError(f"glow: energy_scale_dn must be > 0, got {self.energy_scale_dn}")
+
+    def density(self, state) -> float:
+        """The density [1/rad] of ``tau = density * (phi_T - phi0)`` for a scattering state
+        (:attr:`gauge`)."""
+        if self.gauge == "energy":
+            return float(state.backscatter_energy) / float(self.energy_scale_dn)
+        return float(state.sigma)
 
     @property
     def active(self) -> bool:

@@ -156,14 +156,16 @@ def _glow_override(value):
     if not isinstance(value, dict):
         raise ConfigError("glow: expected null or a mapping {coeffs: [...], tau_max: ..., "
                           f"radius_px_vga: ...}}, got {value!r}")
-    known = {"coeffs", "tau_max", "radius_px_vga"}
+    known = {"coeffs", "tau_max", "radius_px_vga", "gauge", "energy_scale_dn"}
     unknown = sorted(map(str, set(value) - known))
     if unknown:
         raise ConfigError(f"glow: unknown key(s) {', '.join(unknown)}; "
                           f"known: {', '.join(sorted(known))}")
     try:
         psf = GlowPSF(tuple(float(c) for c in value.get("coeffs", [])),
-                      float(value.get("tau_max", 0.0)), float(value.get("radius_px_vga", 8.0)))
+                      float(value.get("tau_max", 0.0)), float(value.get("radius_px_vga", 8.0)),
+                      str(value.get("gauge", "sigma")),
+                      float(value.get("energy_scale_dn", 60.0)))
     except (TypeError, ValueError) as e:
         raise ConfigError(f"glow: {e}") from None
     return psf if psf.active else None
