@@ -285,3 +285,34 @@ def test_ablation_scores_object_pixels(tmp_path, monkeypatch):
     assert obj["robust"]["none"] == obj["cross"]["none"] and np.isfinite(obj["cross"]["thick"])
     assert obj["cross"]["thick"] != res["rmse"]["geometric"]["cross"]["thick"]
     assert "object pixels against the geometric depth" in ablation.markdown(res, "politof ablation")
+
+
+def test_oracle_budget_and_error_split_add_up(tmp_path):
+    """The oracle's direct light alone is the geometric depth; the error split's terms add up
+    to the estimator's own error (exactly but for the depth's curvature in phase), and
+    without fog there is nothing but interreflections and noise."""
+    from politof_node.cli import loso
+    from politof_node.config import load_calibration, load_settings
+    from politof_node.estimator import robust_settings_for
+    cal, st = load_calibration(), load_settings()
+    items = loso._simulate(tmp_path, 0, 64, 48, 20000, 0)
+    rs = robust_settings_for(cal).with_(k0_in_fog=0.62)
+    for fog in ("none", "thick"):
+        it = items[fog]
+        assert it.parts is not None
+        b = loso.oracle_budget(it, cal, st)
+        assert b["direct only"] < 1e-3
+        assert b["all light (noise-free cross)"] > 0.5
+        r = loso.error_attribution(it, cal, rs, st)
+        assert abs(r["sum"][0] - r["total"][0]) < 0.02 * r["total"][0]
+        assert abs(r["sum"][1] - r["total"][1]) < 0.02 * abs(r["total"][0])
+        assert abs(r["k"][1]) < 1e-3                   # the frame's phase is the tallies'
+        if fog == "none":
+            assert r["backscatter"][0] == r["forward"][0] == 0
+            assert r["glow"][0] < 0.01          # the float32 target phasor's rounding
+            assert r["interreflection"][0] > 1.0
+        else:
+            assert r["backscatter"][0] > 0 and r["glow"][0] > 0
+    # the tallies are read back with their components
+    again = loso._simulate(tmp_path, 0, 64, 48, 20000, 0)
+    assert np.array_equal(again["thick"].parts["glow"], items["thick"].parts["glow"])

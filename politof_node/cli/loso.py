@@ -1,7 +1,8 @@
 """Leave-one-scene-out benchmark of the glow removal on the realistic simulator (issue 15).
 
     python -m politof_node.cli.loso [--out out/loso] [--scenes 0-9] [--size 160x120]
-                                    [--photons 200000] [--fit-psf] [--split]
+                                    [--photons 200000] [--fit-psf] [--split] [--budget]
+                                    [--gauge sigma|energy]
 
 Captures of :mod:`politof_node.sim.realistic` (noisy, one frame per polarizer angle, 80 MHz),
 every scene at none / thin / medium / thick, with the Monte Carlo's component tallies
@@ -30,7 +31,14 @@ scenes). ``--split`` renders every foggy capture again without sensor noise, and
 noise and without the glow effect (same Monte Carlo seed), and scores the folds' calibrated
 ``robust`` and ``robust-glow`` on them: what noise and glow add. ``--fit-psf`` fits the PSF
 on all the scenes given and prints it (how :data:`politof_node.estimator.glow.MONTE_CARLO_PSF`
-was made, on scenes 6-9), then stops.
+was made, on scenes 6-9), then stops. ``--budget`` adds the oracle error budget
+(:func:`oracle_budget`: the noise-free cross light with each component removed exactly) and
+the split of the calibrated methods' remaining error into backscatter, glow, forward,
+interreflection, noise and the path corrections (:func:`error_attribution`). ``--gauge``
+chooses the glow PSF's density gauge (:class:`~politof_node.estimator.glow.GlowPSF`).
+Each step of the protocol runs once per fold (the alpha step's calibration serves both
+methods), and the calibration's caches (:mod:`politof_node.calibration.robust_fit`) make a
+fold 12-82 s of CPU.
 """
 from __future__ import annotations
 
@@ -357,9 +365,9 @@ def error_attribution(it: Item, cal, rs, settings) -> Dict[str, object]:
              - np.asarray(g.depth_from_phase(phi_d - eps), np.float64)) / (2 * eps)
     inphase = np.real(x * np.conj(kd))
     delta = np.angle(x * np.conj(kd))
-    with np.errstate(divide="ignore", invalid="ignore"):
+    with np.errstate(divide="ignore", invalid="ignore"):    # pixels off the mask: NaN
         scale = np.where(np.abs(delta) > 1e-9, delta / np.tan(delta), 1.0) / inphase
-    res = {n: np.imag(r * np.conj(kd)) * scale * slope for n, r in terms.items()}
+        res = {n: np.imag(r * np.conj(kd)) * scale * slope for n, r in terms.items()}
     res["corrections"] = out.depth - np.asarray(g.depth_from_phase(out.phase), np.float64)
     stats = (lambda e: (float(np.sqrt(np.mean(e[mask] ** 2)) * 100),
                         float(np.mean(e[mask]) * 100)))
