@@ -151,9 +151,14 @@ def calibrate_robust(items: Sequence[Tuple[str, Capture, object]], calib: Calibr
     for name in rc.at_limit:
         limits = ALPHA_LIMITS if name == "alpha" else K0_LIMITS
         value = rc.alpha if name == "alpha" else rc.k0_in_fog
-        refuse_at_limit(PROCEDURE, name, value, limits,
-                        "--no-alpha keeps the value of `politof calibrate alpha`, which "
-                        "measures it" if name == "alpha" else "")
+        hint = ("--no-alpha keeps the value of `politof calibrate alpha`, which measures it"
+                if name == "alpha" else "")
+        if name in rc.fold_limits:
+            # the full fit found a value; a jackknife fold (a capture left out) ended on the limit
+            hint = "; ".join(h for h in (f"in a jackknife fold (the full fit gives {value:.4g})",
+                                         hint) if h)
+            value = rc.fold_limits[name]
+        refuse_at_limit(PROCEDURE, name, value, limits, hint)
     if not np.isfinite(rc.rmse_cm):
         raise CalibrationError(PROCEDURE, "the estimator gave no depth on the scored pixels "
                                           "of any capture")

@@ -72,6 +72,9 @@ class RobustCalibration:
     folds: int = 0
     #: the constants whose search ended at a limit of what they may be (value undetermined)
     at_limit: List[str] = field(default_factory=list)
+    #: {constant of ``at_limit``: the limit value a jackknife fold ended on} for those whose
+    #: full fit did not (not saved: it explains a refusal)
+    fold_limits: dict = field(default_factory=dict, repr=False)
 
     def apply(self, calib: Calibration, rs, delay: bool = True):
         """(Calibration with alpha, RobustSettings with k0_in_fog and, if ``delay``, the
@@ -315,7 +318,10 @@ def calibrate(items: Sequence[Tuple[str, object, np.ndarray]], calib: Calibratio
     for k in range(len(units)):
         train, test = _left_out(units, k, n)
         a, kf, tb, _, _, lim = _fit(prepared, train, *args, None)
-        rc.at_limit += [x for x in lim if x not in rc.at_limit]
+        for x in lim:
+            if x not in rc.at_limit:
+                rc.at_limit.append(x)
+                rc.fold_limits[x] = a if x == "alpha" else kf
         fa.append(a)
         fk.append(kf)
         c = list(tb.coeffs_m) + [0.0] * (degree - len(tb.coeffs_m))
