@@ -76,6 +76,45 @@ def test_glow_option_is_validated_and_round_trips():
         GlowPSF((0.5,), 1.0, 0.0)
 
 
+def test_density_gauge_of_the_psf():
+    # tau = density * (phi_T - phi0): the state's sigma, or its polarized backscatter energy
+    # over a scale (the gauge that tracks the fog's density, docs/REALISTIC_FOG.md section 8)
+    from types import SimpleNamespace
+    st = SimpleNamespace(sigma=0.45, backscatter_energy=30.0)
+    assert GlowPSF((0.5,), 1.0).density(st) == 0.45
+    assert GlowPSF((0.5,), 1.0, gauge="energy", energy_scale_dn=60.0).density(st) == 0.5
+    rs = robust_settings_for(Calibration(), {"glow": {"coeffs": [0.5], "tau_max": 1.0,
+                                                      "gauge": "energy",
+                                                      "energy_scale_dn": 40.0}})
+    assert rs.glow.gauge == "energy" and rs.glow.density(st) == 0.75
+    with pytest.raises(ConfigError, match="gauge"):
+        GlowPSF((0.5,), 1.0, gauge="density")
+    with pytest.raises(ConfigError, match="energy_scale_dn"):
+        GlowPSF((0.5,), 1.0, gauge="energy", energy_scale_dn=0.0)
+
+
+def test_the_descatterer_removes_glow_with_the_psf_gauge():
+    # the same PSF with the energy gauge at a scale that gives the state's sigma back removes
+    # exactly the same glow; another scale removes another amount
+    cal, st = Calibration(), Settings()
+    w = World.from_params(scene=0, fog="thick", width=80, height=60, seed=2)
+    ctx = make_context(w.capture(), cal, st)
+    rs = RobustSettings(fog_test=False, glow=PSF)
+    from politof_node.estimator import RobustDescatterer, estimate_state_robust
+    state = estimate_state_robust(ctx.pair.parallel, ctx.pair.cross, ctx.geometry, ctx.calib,
+                                  ctx.settings, rs)
+    out = {}
+    for name, scale in (("sigma", None), ("same", state.backscatter_energy / state.sigma),
+                        ("half", 2 * state.backscatter_energy / state.sigma)):
+        psf = PSF if scale is None else dataclasses.replace(PSF, gauge="energy",
+                                                            energy_scale_dn=float(scale))
+        d = RobustDescatterer(ctx.geometry, ctx.calib, ctx.settings, rs.with_(glow=psf))
+        d.set_state(state)
+        out[name] = d.descatter(ctx.pair.cross, confidence=False).depth
+    np.testing.assert_allclose(out["same"], out["sigma"], rtol=0, atol=2e-6)
+    assert np.nanmax(np.abs(out["half"] - out["sigma"])) > 1e-3
+
+
 def _depolarizing(scene: int):
     s = make_scene(scene)
     s.objects = [dataclasses.replace(o, dop=0.0) for o in s.objects]
@@ -246,3 +285,34 @@ def test_ablation_scores_object_pixels(tmp_path, monkeypatch):
     assert obj["robust"]["none"] == obj["cross"]["none"] and np.isfinite(obj["cross"]["thick"])
     assert obj["cross"]["thick"] != res["rmse"]["geometric"]["cross"]["thick"]
     assert "object pixels against the geometric depth" in ablation.markdown(res, "politof ablation")
+
+
+def test_oracle_budget_and_error_split_add_up(tmp_path):
+    """The oracle's direct light alone is the geometric depth; the error split's terms add up
+    to the estimator's own error (exactly but for the depth's curvature in phase), and
+    without fog there is nothing but interreflections and noise."""
+    from politof_node.cli import loso
+    from politof_node.config import load_calibration, load_settings
+    from politof_node.estimator import robust_settings_for
+    cal, st = load_calibration(), load_settings()
+    items = loso._simulate(tmp_path, 0, 64, 48, 20000, 0)
+    rs = robust_settings_for(cal).with_(k0_in_fog=0.62)
+    for fog in ("none", "thick"):
+        it = items[fog]
+        assert it.parts is not None
+        b = loso.oracle_budget(it, cal, st)
+        assert b["direct only"] < 1e-3
+        assert b["all light (noise-free cross)"] > 0.5
+        r = loso.error_attribution(it, cal, rs, st)
+        assert abs(r["sum"][0] - r["total"][0]) < 0.02 * r["total"][0]
+        assert abs(r["sum"][1] - r["total"][1]) < 0.02 * abs(r["total"][0])
+        assert abs(r["k"][1]) < 1e-3                   # the frame's phase is the tallies'
+        if fog == "none":
+            assert r["backscatter"][0] == r["forward"][0] == 0
+            assert r["glow"][0] < 0.01          # the float32 target phasor's rounding
+            assert r["interreflection"][0] > 1.0
+        else:
+            assert r["backscatter"][0] > 0 and r["glow"][0] > 0
+    # the tallies are read back with their components
+    again = loso._simulate(tmp_path, 0, 64, 48, 20000, 0)
+    assert np.array_equal(again["thick"].parts["glow"], items["thick"].parts["glow"])

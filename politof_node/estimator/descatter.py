@@ -20,6 +20,7 @@ per-pixel pass exists twice: the numpy expressions here (and in
 """
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from typing import Callable, List, Optional
 
@@ -429,6 +430,17 @@ class RobustDescatterer(Descatterer):
         if self.robust.truncate_iterations > 0:
             self._tab = self._build_table(state)
 
+    def set_k0(self, k0: float) -> None:
+        """Re-arm with the current state and another k0 of eq. (16): what ``set_state`` with
+        the state's copy of that k0 gives, bit for bit (psi, R and the truncation table do
+        not depend on k0, so they are kept instead of recomputed). The calibration's
+        searches over ``k0_in_fog`` (:mod:`politof_node.calibration.robust_fit`) use it."""
+        if not self.active:
+            return
+        self.state = dataclasses.replace(self.state, k0=float(k0))
+        self._k0 = np.float32(self.state.k0)
+        self._set_noise_constants()
+
     def _build_table(self, state: ScatteringState):
         """cos, sin of (psi - phi0) and R on a grid of (phi0, phi_end) as one 3-channel
         float32 image (rows phi0, columns phi_end) for cv2.remap, and the row coordinate
@@ -626,7 +638,7 @@ class RobustDescatterer(Descatterer):
                 ur, ui, R = self._lookup(pe)
         psi = self._psi if iters == 0 else np.arctan2(ui, ur).astype(np.float32)
         if self._glow is not None:
-            zr, zi = self._glow.remove(zr, zi, self.state.sigma)
+            zr, zi = self._glow.remove(zr, zi, self.robust.glow.density(self.state))
         return Removal(A=A, zr=zr, zi=zi, m2=m2, flags=nob.view(np.uint8) << 3,  # NO_BACKSCATTER
                        psi=psi, state=self.state, confidence=self._noise_confidence, noise=wsum)
 
