@@ -13,8 +13,9 @@ import numpy as np
 
 from ..kernels import ENABLED, JIT_OPTIONS as _JIT, njit
 
-__all__ = ["ENABLED", "amplitude_root", "confidence", "depth_and_flags", "root_weights",
-           "signed_root", "subtract_backscatter", "unwrap_ml", "unwrap_to_path"]
+__all__ = ["ENABLED", "amplitude_root", "confidence", "depth_and_flags", "ending_backscatter",
+           "root_weights", "signed_root", "subtract_backscatter", "unwrap_descattered",
+           "unwrap_ml", "unwrap_to_path"]
 
 
 @njit(**_JIT)
@@ -172,18 +173,166 @@ def root_weights(A, ok, disc, c, R, s, saturated, c0, c1, w):
 
 
 @njit(**_JIT)
+def ending_backscatter(tab, cos0, sin0, far, ur0, ui0, R0, p0, ur, ui, R, p):
+    """The backscatter of integrals ending at a surface from the table's look-up ``tab``
+    (H, W, 3: cos and sin of psi - phi0, R; ``_EndingDescatterer.backscatter``): ``u`` turned
+    by phi0, ``p = R^2 - 1``; where ``far`` the state's ``ur0, ui0, R0, p0``."""
+    H, W = far.shape
+    one = np.float32(1.0)
+    for i in range(H):
+        for j in range(W):
+            if far[i, j]:
+                ur[i, j] = ur0[i, j]
+                ui[i, j] = ui0[i, j]
+                R[i, j] = R0[i, j]
+                p[i, j] = p0[i, j]
+            else:
+                cr, sr, r = tab[i, j, 0], tab[i, j, 1], tab[i, j, 2]
+                c0, s0 = cos0[i, j], sin0[i, j]
+                ur[i, j] = cr * c0 - sr * s0
+                ui[i, j] = cr * s0 + sr * c0
+                R[i, j] = r
+                p[i, j] = r * r - one
+
+
+@njit(**_JIT)
+def _prepare_row(k, frac, w, inv_wsum, usable, ph_row, sd_row, sd_scale):
+    """Frequency ``k``'s part of a row: its phase as cycles in [0, 1) into ``frac[k]``, its
+    weight ``(1 / (sd * lambda / 2 pi))^2`` into ``w[k]`` (1 where not usable), added to
+    ``inv_wsum`` (which the caller inverts), ``usable`` and'ed with its finiteness."""
+    inv_two_pi = np.float32(1.0 / (2 * np.pi))
+    one = np.float32(1.0)
+    zero = np.float32(0.0)
+    big = np.float32(np.inf)
+    W = ph_row.shape[0]
+    for j in range(W):
+        c = ph_row[j] * inv_two_pi
+        fr = c - np.floor(c)                             # cycles in [0, 1)
+        frac[k, j] = zero if fr >= one else fr
+        x = one / (sd_row[j] * sd_scale)
+        wk = x * x
+        good = (wk > zero) & (wk < big)
+        usable[j] = usable[j] & good
+        w[k, j] = wk if good else one
+        inv_wsum[j] += w[k, j]
+
+
+@njit(**_JIT)
+def _search_row(frac, w, inv_wsum, lam, inv_lam, ref, n_lo, n_hi, lo, hi, best, second,
+                best_L, best_n, Lk, acc, c2):
+    """Every wrap hypothesis of the highest frequency for one row: best and runner-up chi2,
+    the best path and wrap count. ``inv_wsum`` holds 1 / sum of the weights. Three
+    frequencies with the highest first (the multi-frequency descatterer's order) take a
+    loop with the frequencies unrolled, which vectorizes; any other set the general one;
+    both do the same float32 operations in the same order."""
+    F, W = frac.shape
+    half = np.float32(0.5)
+    zero = np.float32(0.0)
+    big = np.float32(np.inf)
+    for j in range(W):
+        best[j] = big
+        second[j] = big
+        best_L[j] = np.float32(np.nan)
+        best_n[j] = -1
+    if F == 3 and ref == 0:
+        lam0, lam1, lam2 = lam[0], lam[1], lam[2]
+        il1, il2 = inv_lam[1], inv_lam[2]
+        f0, f1, f2 = frac[0], frac[1], frac[2]
+        w0, w1, w2 = w[0], w[1], w[2]
+        for n in range(n_lo, n_hi + 1):
+            fn = np.float32(n)
+            for j in range(W):
+                L0 = (f0[j] + fn) * lam0
+                n1 = np.floor(L0 * il1 - f1[j] + half)
+                L1 = (f1[j] + n1) * lam1
+                n2 = np.floor(L0 * il2 - f2[j] + half)
+                L2 = (f2[j] + n2) * lam2
+                a = zero + w0[j] * L0
+                a = a + w1[j] * L1
+                a = a + w2[j] * L2
+                L_hat = a * inv_wsum[j]
+                d = L0 - L_hat
+                v = zero + w0[j] * (d * d)
+                d = L1 - L_hat
+                v = v + w1[j] * (d * d)
+                d = L2 - L_hat
+                v = v + w2[j] * (d * d)
+                v = v if ((L_hat >= lo) & (L_hat <= hi)) else big
+                b = best[j]
+                better = v < b
+                second[j] = b if better else min(second[j], v)
+                best_L[j] = L_hat if better else best_L[j]
+                best_n[j] = n if better else best_n[j]
+                best[j] = v if better else b
+        return
+    for n in range(n_lo, n_hi + 1):
+        fn = np.float32(n)
+        for j in range(W):
+            Lk[ref, j] = (frac[ref, j] + fn) * lam[ref]
+            acc[j] = zero
+        for k in range(F):
+            if k != ref:
+                for j in range(W):
+                    nk = np.floor(Lk[ref, j] * inv_lam[k] - frac[k, j] + half)
+                    Lk[k, j] = (frac[k, j] + nk) * lam[k]
+        for k in range(F):
+            for j in range(W):
+                acc[j] += w[k, j] * Lk[k, j]
+        for j in range(W):
+            acc[j] *= inv_wsum[j]                        # L_hat
+            c2[j] = zero
+        for k in range(F):
+            for j in range(W):
+                d = Lk[k, j] - acc[j]
+                c2[j] += w[k, j] * (d * d)
+        for j in range(W):
+            L_hat = acc[j]
+            v = c2[j] if (L_hat >= lo and L_hat <= hi) else big
+            better = v < best[j]
+            second[j] = best[j] if better else min(second[j], v)
+            best_L[j] = L_hat if better else best_L[j]
+            best_n[j] = n if better else best_n[j]
+            best[j] = v if better else best[j]
+
+
+@njit(**_JIT)
+def _finish_row(i, usable, best, second, best_L, best_n, L_lo, L_hi, min_margin, max_chi2,
+                want_conf, path, chi2, margin, conf, ambiguous, wraps):
+    """Row ``i``'s outputs from its search: the tests, path, chi2, margin, confidence (only
+    with ``want_conf``: the exponential is most of this loop), ambiguity, wrap count."""
+    half = np.float32(0.5)
+    one = np.float32(1.0)
+    zero = np.float32(0.0)
+    big = np.float32(np.inf)
+    W = best.shape[0]
+    for j in range(W):
+        b = best[j]
+        m = second[j] - b
+        u = usable[j]
+        ok = (u & (b <= max_chi2) & (m >= min_margin) & (best_L[j] >= L_lo)
+              & (best_L[j] <= L_hi))
+        path[i, j] = best_L[j] if ok else np.float32(np.nan)
+        chi2[i, j] = b if u else big
+        margin[i, j] = m if u else zero
+        ambiguous[i, j] = u & (not ok)
+        wraps[i, j] = best_n[j] if ok else -1
+    if want_conf:
+        for j in range(W):
+            m = margin[i, j]
+            conf[i, j] = one / (one + np.exp(-half * m)) if np.isfinite(path[i, j]) else zero
+
+
+@njit(**_JIT)
 def unwrap_ml(phase, sd, lam, ref, n_lo, n_hi, L_lo, L_hi, tol, min_margin, max_chi2,
               path, chi2, margin, conf, ambiguous, wraps):
     """:func:`politof_node.estimator.unwrap._unwrap_numpy` row by row: the maximum
     likelihood wrap hypothesis over the frequency set, its path, chi2, margin to the
     runner-up, confidence and the ambiguity test, in the reference's float32 operations. The
-    loop over a row's pixels is innermost and branch-free, so that it vectorizes."""
+    loops over a row's pixels are innermost and branch-free, so that they vectorize."""
     F, H, W = phase.shape
     inv_two_pi = np.float32(1.0 / (2 * np.pi))
-    half = np.float32(0.5)
     one = np.float32(1.0)
     zero = np.float32(0.0)
-    big = np.float32(np.inf)
     inv_lam = np.empty(F, np.float32)
     sd_scale = np.empty(F, np.float32)
     for k in range(F):
@@ -207,58 +356,73 @@ def unwrap_ml(phase, sd, lam, ref, n_lo, n_hi, L_lo, L_hi, tol, min_margin, max_
             usable[j] = True
             inv_wsum[j] = zero
         for k in range(F):
-            for j in range(W):
-                c = phase[k, i, j] * inv_two_pi
-                fr = c - np.floor(c)                     # cycles in [0, 1)
-                frac[k, j] = zero if fr >= one else fr
-                x = one / (sd[k, i, j] * sd_scale[k])
-                wk = x * x
-                good = wk > zero and wk < big
-                usable[j] = usable[j] and good
-                w[k, j] = wk if good else one
-                inv_wsum[j] += w[k, j]
+            _prepare_row(k, frac, w, inv_wsum, usable, phase[k, i], sd[k, i], sd_scale[k])
         for j in range(W):
             inv_wsum[j] = one / inv_wsum[j]
-            best[j] = big
-            second[j] = big
-            best_L[j] = np.float32(np.nan)
-            best_n[j] = -1
-        for n in range(n_lo, n_hi + 1):
-            fn = np.float32(n)
-            for j in range(W):
-                Lk[ref, j] = (frac[ref, j] + fn) * lam[ref]
-                acc[j] = zero
-            for k in range(F):
-                if k != ref:
-                    for j in range(W):
-                        nk = np.floor(Lk[ref, j] * inv_lam[k] - frac[k, j] + half)
-                        Lk[k, j] = (frac[k, j] + nk) * lam[k]
-            for k in range(F):
-                for j in range(W):
-                    acc[j] += w[k, j] * Lk[k, j]
-            for j in range(W):
-                acc[j] *= inv_wsum[j]                    # L_hat
-                c2[j] = zero
-            for k in range(F):
-                for j in range(W):
-                    d = Lk[k, j] - acc[j]
-                    c2[j] += w[k, j] * (d * d)
-            for j in range(W):
-                L_hat = acc[j]
-                v = c2[j] if (L_hat >= lo and L_hat <= hi) else big
-                better = v < best[j]
-                second[j] = best[j] if better else min(second[j], v)
-                best_L[j] = L_hat if better else best_L[j]
-                best_n[j] = n if better else best_n[j]
-                best[j] = v if better else best[j]
+        _search_row(frac, w, inv_wsum, lam, inv_lam, ref, n_lo, n_hi, lo, hi, best, second,
+                    best_L, best_n, Lk, acc, c2)
+        _finish_row(i, usable, best, second, best_L, best_n, L_lo, L_hi, min_margin, max_chi2,
+                    True, path, chi2, margin, conf, ambiguous, wraps)
+
+
+@njit(**_JIT)
+def unwrap_descattered(phase, amp, s, A, flags, invalid_mask, gain, read2, eta, lam, ref,
+                       n_lo, n_hi, L_lo, L_hi, tol, min_margin, max_chi2, want_conf,
+                       path, chi2, margin, conf, ambiguous, wraps):
+    """:func:`unwrap_ml` on descattered frames, with each phase's standard deviation
+    computed on the way (:func:`politof_node.estimator.unwrap.descattered_phase_sd`, the
+    reference, in its float32 operations): ``phase``, ``amp`` |z_T|, ``s`` the cross
+    frame's offset, ``A`` the removed backscatter amplitude, ``flags`` are tuples of one
+    (H, W) array per frequency; ``sd = sqrt(0.5 (gain s+ + read2) + (eta A)^2) / amp``,
+    inf where ``flags & invalid_mask``. ``want_conf`` False leaves ``conf`` unwritten."""
+    F = len(phase)
+    H, W = phase[0].shape
+    inv_two_pi = np.float32(1.0 / (2 * np.pi))
+    half = np.float32(0.5)
+    one = np.float32(1.0)
+    zero = np.float32(0.0)
+    big = np.float32(np.inf)
+    none = np.uint8(0)
+    inv_lam = np.empty(F, np.float32)
+    sd_scale = np.empty(F, np.float32)
+    for k in range(F):
+        inv_lam[k] = one / lam[k]
+        sd_scale[k] = lam[k] * inv_two_pi
+    sd_row = np.empty(W, np.float32)
+    frac = np.empty((F, W), np.float32)
+    w = np.empty((F, W), np.float32)
+    inv_wsum = np.empty(W, np.float32)
+    usable = np.empty(W, np.bool_)
+    best = np.empty(W, np.float32)
+    second = np.empty(W, np.float32)
+    best_L = np.empty(W, np.float32)
+    best_n = np.empty(W, np.int32)
+    acc = np.empty(W, np.float32)
+    c2 = np.empty(W, np.float32)
+    Lk = np.empty((F, W), np.float32)
+    lo = L_lo - tol
+    hi = L_hi + tol
+    for i in range(H):
         for j in range(W):
-            b = best[j]
-            m = second[j] - b
-            ok = (usable[j] and b <= max_chi2 and m >= min_margin and best_L[j] >= L_lo
-                  and best_L[j] <= L_hi)
-            path[i, j] = best_L[j] if ok else np.float32(np.nan)
-            chi2[i, j] = b if usable[j] else big
-            margin[i, j] = m if usable[j] else zero
-            conf[i, j] = one / (one + np.exp(-half * m)) if ok else zero
-            ambiguous[i, j] = usable[j] and not ok
-            wraps[i, j] = best_n[j] if ok else -1
+            usable[j] = True
+            inv_wsum[j] = zero
+        for k in range(F):
+            sk, Ak, ak, fk = s[k], A[k], amp[k], flags[k]
+            for j in range(W):
+                v = sk[i, j]
+                if v < zero:                     # np.maximum(s, 0): NaN stays NaN
+                    v = zero
+                v = gain * v
+                v = v + read2
+                v = half * v                     # the phasor component's variance
+                x = eta * Ak[i, j]
+                v = v + x * x
+                d = np.sqrt(v) / ak[i, j]
+                sd_row[j] = big if (fk[i, j] & invalid_mask) != none else d
+            _prepare_row(k, frac, w, inv_wsum, usable, phase[k][i], sd_row, sd_scale[k])
+        for j in range(W):
+            inv_wsum[j] = one / inv_wsum[j]
+        _search_row(frac, w, inv_wsum, lam, inv_lam, ref, n_lo, n_hi, lo, hi, best, second,
+                    best_L, best_n, Lk, acc, c2)
+        _finish_row(i, usable, best, second, best_L, best_n, L_lo, L_hi, min_margin, max_chi2,
+                    want_conf, path, chi2, margin, conf, ambiguous, wraps)

@@ -36,12 +36,13 @@ import numpy as np
 from ..config import Calibration, Settings
 from ..geometry import Geometry
 from ..phasor import Frame
+from . import kernels
 from .descatter import DescatterResult, Descatterer
 from .flags import INVALID, PHASE_RANGE
 from .model import unpolarized_backscatter
 from .sigma import component_variance
 from .state import ScatteringState
-from .unwrap import UnwrapResult, unambiguous_path_m, unwrap
+from .unwrap import UnwrapResult, unambiguous_path_m, unwrap, unwrap_descattered
 
 #: flag of a pixel whose unwrapping was ambiguous (uses the bit of PHASE_RANGE: its depth is
 #: not known within the range; ``MultiFrequencyResult.ambiguous`` tells the two apart)
@@ -74,9 +75,30 @@ class MultiFrequencyResult:
         return float(np.count_nonzero(self.ambiguous)) / self.ambiguous.size
 
 
+@dataclass
+class Backscatter:
+    """The unpolarized backscatter of one frequency per pixel, as the amplitude root of
+    eq. (16) takes it (all (H, W) float32): ``ur``, ``ui`` cos and sin of its phase, ``R``
+    its amplitude over the polarized backscatter's, ``p`` = R^2 - 1, ``psi`` its phase [rad]
+    (None where not needed: only the highest frequency's is published)."""
+
+    ur: np.ndarray
+    ui: np.ndarray
+    R: np.ndarray
+    p: np.ndarray
+    psi: Optional[np.ndarray]
+
+
 class _EndingDescatterer(Descatterer):
-    """A :class:`~.descatter.Descatterer` that can also remove backscatter whose integrals
-    end per pixel (at a surface): psi, R looked up in a table over (phi0, phi_end)."""
+    """A :class:`~.descatter.Descatterer` in two separable steps, so that a backscatter
+    model can replace the first and keep the second:
+
+    - :meth:`backscatter`: the model. The backscatter at every pixel (:class:`Backscatter`)
+      for integrals to the geometry's end (the state's, from ``set_state``) or ending per
+      pixel at a surface ``phi_end``: psi, R looked up in a table over (phi0, phi_end);
+    - :meth:`remove`: the frame with that backscatter removed (the amplitude root, its
+      smoothing, the subtraction) and the shared tail (phase, flags, amplitude, confidence).
+    """
 
     def set_state(self, state: Optional[ScatteringState]) -> None:
         super().set_state(state)
@@ -108,12 +130,13 @@ class _EndingDescatterer(Descatterer):
                     inv_dl=np.float32((ne - 1) / (np.log(pe[-1] - p0min) - np.log(1e-3))),
                     p0min=np.float32(p0min), ne=ne, y=y)
 
-    def descatter_ending(self, cross: Frame, phi_end, confidence: bool = True
-                         ) -> DescatterResult:
-        """Descatter ``cross`` with the integrals ending at ``phi_end`` (H, W) [rad] (NaN:
-        the geometry's end, as :meth:`descatter`)."""
-        if not self.active:
-            return self.descatter(cross, confidence=confidence)
+    def backscatter(self, phi_end=None, phase: bool = True) -> Backscatter:
+        """The backscatter at every pixel: the state's (integrals to the geometry's end) when
+        ``phi_end`` is None, else with the integrals ending at ``phi_end`` (H, W) [rad] (NaN
+        pixels: the state's, the same bits). ``phase`` False leaves ``psi`` None (an
+        arctangent per pixel that only the published frequency needs)."""
+        if phi_end is None or not self.active:
+            return Backscatter(self._ur, self._ui, self._R, self._p, self._psi)
         t = self._tab
         g = self.geometry
         pe = np.asarray(phi_end, np.float32)
@@ -126,19 +149,46 @@ class _EndingDescatterer(Descatterer):
         np.clip(x, 0, t["ne"] - 1, out=x)
         x[far] = 0
         out = cv2.remap(t["img"], x, t["y"], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-        cr, sr, R = cv2.split(out)
-        keep = self._ur, self._ui, self._R, self._p, self._psi
-        try:
+        if self._fused:
+            ur, ui, R, p = (np.empty(g.shape, np.float32) for _ in range(4))
+            kernels.ending_backscatter(out, g.cos_phi0, g.sin_phi0, far, self._ur, self._ui,
+                                       self._R, self._p, ur, ui, R, p)
+        else:
+            cr, sr, R = cv2.split(out)
             ur = cr * g.cos_phi0 - sr * g.sin_phi0
             ui = cr * g.sin_phi0 + sr * g.cos_phi0
-            psi = g.phi0.astype(np.float32) + np.arctan2(sr, cr)
-            for new, old in ((ur, keep[0]), (ui, keep[1]), (R, keep[2]), (psi, keep[4])):
+            p = R * R - np.float32(1)
+            for new, old in ((ur, self._ur), (ui, self._ui), (R, self._R), (p, self._p)):
                 np.copyto(new, old, where=far)
-            self._ur, self._ui, self._R, self._psi = ur, ui, R, psi
-            self._p = R * R - np.float32(1)
+        psi = None
+        if phase:
+            cr, sr, _ = cv2.split(out)
+            psi = g.phi0.astype(np.float32) + np.arctan2(sr, cr)
+            np.copyto(psi, self._psi, where=far)
+        return Backscatter(ur, ui, R, p, psi)
+
+    def remove(self, cross: Frame, bs: Backscatter, confidence: bool = True
+               ) -> DescatterResult:
+        """``cross`` descattered with the backscatter ``bs`` (:meth:`backscatter`) instead of
+        the state's: the amplitude root, smoothing and subtraction of
+        :meth:`~.descatter.Descatterer.descatter`, then its tail."""
+        if not self.active:
+            return self.descatter(cross, confidence=confidence)
+        keep = self._ur, self._ui, self._R, self._p, self._psi
+        try:
+            self._ur, self._ui, self._R, self._p = bs.ur, bs.ui, bs.R, bs.p
+            self._psi = bs.psi if bs.psi is not None else keep[4]
             return self.descatter(cross, confidence=confidence)
         finally:
             self._ur, self._ui, self._R, self._p, self._psi = keep
+
+    def descatter_ending(self, cross: Frame, phi_end, confidence: bool = True,
+                         phase: bool = True) -> DescatterResult:
+        """Descatter ``cross`` with the integrals ending at ``phi_end`` (H, W) [rad] (NaN:
+        the geometry's end, as :meth:`descatter`): :meth:`remove` of :meth:`backscatter`."""
+        if not self.active:
+            return self.descatter(cross, confidence=confidence)
+        return self.remove(cross, self.backscatter(phi_end, phase=phase), confidence)
 
 
 class MultiFrequencyDescatterer:
@@ -149,6 +199,10 @@ class MultiFrequencyDescatterer:
     the set's unambiguous range does); ``truncate``: the second pass with integrals ending
     at the surface (None: when the calibration has no ``fog_end``).
     """
+
+    #: the fused unwrapping (:func:`~.unwrap.unwrap_descattered`) when numba is there; False:
+    #: :meth:`phase_sd` and :func:`~.unwrap.unwrap`, the reference it is tested against
+    fused: bool = True
 
     def __init__(self, geometries: Dict[float, Geometry], calib: Calibration,
                  settings: Settings, truncate: Optional[bool] = None):
@@ -205,30 +259,47 @@ class MultiFrequencyDescatterer:
             L = correct(L, res.phase, d.state)
         return L / mpr
 
-    def _unwrap(self, results: Dict[float, DescatterResult], crosses: Dict[float, Frame]):
-        phase = np.stack([self.target_phase(f, results[f]) for f in self.freqs])
-        sd = np.stack([self.phase_sd(results[f], crosses[f]) for f in self.freqs])
+    def _unwrap(self, results: Dict[float, DescatterResult], crosses: Dict[float, Frame],
+                confidence: bool = True) -> UnwrapResult:
+        """The unwrapping of the descattered frames (``confidence`` False: the result's
+        confidence may be None)."""
         st = self.settings
-        return unwrap(phase, sd, self.freqs, self.max_path_m, 0.0, st.unwrap_min_margin,
-                      st.unwrap_max_chi2)
+        phase = [self.target_phase(f, results[f]) for f in self.freqs]
+        if self.fused and kernels.ENABLED:
+            r = [results[f] for f in self.freqs]
+            return unwrap_descattered(
+                phase, [x.amplitude for x in r], [crosses[f].s for f in self.freqs],
+                [x.backscatter_amplitude for x in r], [x.flags for x in r], INVALID,
+                self.freqs, self.max_path_m, st.gain_dn_per_e, st.read_noise_dn,
+                st.unwrap_backscatter_error, 0.0, st.unwrap_min_margin, st.unwrap_max_chi2,
+                confidence=confidence)
+        sd = np.stack([self.phase_sd(results[f], crosses[f]) for f in self.freqs])
+        return unwrap(np.stack(phase), sd, self.freqs, self.max_path_m, 0.0,
+                      st.unwrap_min_margin, st.unwrap_max_chi2)
 
     def descatter(self, crosses: Dict[float, Frame], remove: bool = True,
                   confidence: bool = True) -> MultiFrequencyResult:
         """Depth from the cross frames ``crosses`` (frequency [Hz] -> Frame, one for each of
         :attr:`freqs`); ``remove=False``: no descattering (conventional multi-frequency ToF,
-        the same unwrapping)."""
+        the same unwrapping).
+
+        The truncated pass (module docstring, step 3) is skipped when the first unwrapping
+        gave no pixel a path: every pixel then keeps the state's backscatter, and the pass
+        would give the first one's result again."""
         missing = [f for f in self.freqs if f not in crosses]
         if missing:
             raise ValueError(f"no cross frame at {', '.join(f'{f / 1e6:g} MHz' for f in missing)}")
         res = {f: self.descatterers[f].descatter(crosses[f], remove=remove,
                                                  confidence=confidence and f == self.ref)
                for f in self.freqs}
-        uw = self._unwrap(res, crosses)
-        if remove and self.truncate and self.descatterers[self.ref].active:
+        uw = self._unwrap(res, crosses, confidence)
+        if (remove and self.truncate and self.descatterers[self.ref].active
+                and np.isfinite(uw.path).any()):
             res = {f: self.descatterers[f].descatter_ending(
                 crosses[f], uw.path / self.geometries[f].mpr,
-                confidence=confidence and f == self.ref) for f in self.freqs}
-            uw = self._unwrap(res, crosses)
+                confidence=confidence and f == self.ref, phase=f == self.ref)
+                for f in self.freqs}
+            uw = self._unwrap(res, crosses, confidence)
         return self._result(res, uw, confidence)
 
     def _result(self, res, uw: UnwrapResult, confidence: bool) -> MultiFrequencyResult:

@@ -19,7 +19,9 @@ posterior of the best one against it (equal priors). A pixel is *ambiguous*, and
 mixed pixel, noise beyond the model); never a wrong wrap for lack of a test.
 
 :func:`unwrap` is the numpy reference; :func:`politof_node.estimator.kernels.unwrap_ml` the
-same arithmetic fused per pixel (numba), which :func:`unwrap` uses when it is available.
+same arithmetic fused per pixel (numba), which :func:`unwrap` uses when it is available;
+:func:`unwrap_descattered` the kernel with each phase's standard deviation computed on the
+way from the descattered frames (the multi-frequency descatterer's path).
 """
 from __future__ import annotations
 
@@ -88,6 +90,30 @@ def _order(freqs_hz):
     return f
 
 
+def _window(f, max_path_m: float, min_path_m: float):
+    """(lambda (F,) float32, index of the highest frequency, first and last wrap count of
+    it, tolerance [m]) of the path window [``min_path_m``, ``max_path_m``] over the set
+    ``f`` (ValueError when the window exceeds the set's unambiguous path)."""
+    L_amb = unambiguous_path_m(f)
+    if not 0 <= min_path_m < max_path_m <= L_amb * (1 + 1e-9):
+        raise ValueError(f"path window [{min_path_m}, {max_path_m}] m must lie within the "
+                         f"set's unambiguous path {L_amb:.3f} m "
+                         f"({', '.join(f'{x / 1e6:g}' for x in f)} MHz)")
+    ref = int(np.argmax(f))
+    lam = (C_M_PER_S / f).astype(np.float32)                       # path per cycle [m]
+    n_lo = int(math.floor(min_path_m / lam[ref]))
+    n_hi = int(math.ceil(max_path_m / lam[ref]))
+    # hypotheses a little outside the window still compete (noise may put the right one
+    # there), but never as far as the set's repeat: the alias of a path is not a rival
+    tol = np.float32(min(0.5 * lam[ref], 0.5 * (L_amb - (max_path_m - min_path_m))))
+    return lam, ref, n_lo, n_hi, tol
+
+
+def _outputs(shape):
+    return [np.empty(shape, np.float32) for _ in range(4)] + [np.empty(shape, np.bool_),
+                                                             np.empty(shape, np.int32)]
+
+
 def unwrap(phase, sd, freqs_hz, max_path_m, min_path_m: float = 0.0,
            min_margin: float = MIN_MARGIN, max_chi2: float = MAX_CHI2,
            fused: bool = True) -> UnwrapResult:
@@ -101,26 +127,13 @@ def unwrap(phase, sd, freqs_hz, max_path_m, min_path_m: float = 0.0,
     available (same results as the numpy reference below, to float32 rounding).
     """
     f = _order(freqs_hz)
-    L_amb = unambiguous_path_m(f)
-    if not 0 <= min_path_m < max_path_m <= L_amb * (1 + 1e-9):
-        raise ValueError(f"path window [{min_path_m}, {max_path_m}] m must lie within the "
-                         f"set's unambiguous path {L_amb:.3f} m "
-                         f"({', '.join(f'{x / 1e6:g}' for x in f)} MHz)")
+    lam, ref, n_lo, n_hi, tol = _window(f, max_path_m, min_path_m)
     phase = np.asarray(phase, np.float32)
     sd = np.asarray(sd, np.float32)
     F = f.size
     if phase.shape != sd.shape or phase.shape[0] != F:
         raise ValueError(f"phase {phase.shape} and sd {sd.shape} must be (F={F}, H, W)")
-    ref = int(np.argmax(f))
-    lam = (C_M_PER_S / f).astype(np.float32)                       # path per cycle [m]
-    n_lo = int(math.floor(min_path_m / lam[ref]))
-    n_hi = int(math.ceil(max_path_m / lam[ref]))
-    shape = phase.shape[1:]
-    out = [np.empty(shape, np.float32) for _ in range(4)] + [np.empty(shape, np.bool_),
-                                                             np.empty(shape, np.int32)]
-    # hypotheses a little outside the window still compete (noise may put the right one
-    # there), but never as far as the set's repeat: the alias of a path is not a rival
-    tol = np.float32(min(0.5 * lam[ref], 0.5 * (L_amb - (max_path_m - min_path_m))))
+    out = _outputs(phase.shape[1:])
     args = (np.ascontiguousarray(phase), np.ascontiguousarray(sd), lam, ref, n_lo, n_hi,
             np.float32(min_path_m), np.float32(max_path_m), tol, np.float32(min_margin),
             np.float32(max_chi2))
@@ -128,6 +141,48 @@ def unwrap(phase, sd, freqs_hz, max_path_m, min_path_m: float = 0.0,
         kernels.unwrap_ml(*args, *out)
     else:
         _unwrap_numpy(*args, *out)
+    return UnwrapResult(*out)
+
+
+def unwrap_descattered(phase, amplitude, offset, backscatter_amplitude, flags, invalid_mask,
+                       freqs_hz, max_path_m, gain_dn_per_e: float, read_noise_dn: float,
+                       backscatter_error: float, min_path_m: float = 0.0,
+                       min_margin: float = MIN_MARGIN, max_chi2: float = MAX_CHI2,
+                       confidence: bool = True) -> UnwrapResult:
+    """:func:`unwrap` of descattered frames in one fused pass (numba:
+    :func:`politof_node.estimator.kernels.unwrap_descattered`), each phase's standard
+    deviation computed on the way as :meth:`.multifreq.MultiFrequencyDescatterer.phase_sd`
+    computes it, the reference of this function (with :func:`unwrap`):
+    ``sd = sqrt(var_c + (eta A)^2) / |z_T|``, ``var_c = (gain s+ + read^2) / 2``, inf where
+    ``flags & invalid_mask``.
+
+    ``phase``, ``amplitude`` |z_T| [DN], ``offset`` s [DN], ``backscatter_amplitude`` A
+    [DN], ``flags`` (uint8): one (H, W) array per frequency of ``freqs_hz``, in its order.
+    ``confidence`` False: the result's confidence is left unset (not computed), for callers
+    that publish none. Needs the kernels (:data:`~.kernels.ENABLED`).
+    """
+    if not kernels.ENABLED:
+        raise RuntimeError("unwrap_descattered needs numba (POLITOF_NUMBA=0 or not installed)")
+    f = _order(freqs_hz)
+    lam, ref, n_lo, n_hi, tol = _window(f, max_path_m, min_path_m)
+    F = f.size
+
+    def tup(arrays, dtype):
+        if len(arrays) != F:
+            raise ValueError(f"{len(arrays)} frames for {F} frequencies")
+        return tuple(np.ascontiguousarray(a, dtype) for a in arrays)
+    ph = tup(phase, np.float32)
+    shape = ph[0].shape
+    out = _outputs(shape)
+    kernels.unwrap_descattered(
+        ph, tup(amplitude, np.float32), tup(offset, np.float32),
+        tup(backscatter_amplitude, np.float32), tup(flags, np.uint8), np.uint8(invalid_mask),
+        np.float32(gain_dn_per_e), np.float32(read_noise_dn ** 2),
+        np.float32(backscatter_error), lam, ref, n_lo, n_hi, np.float32(min_path_m),
+        np.float32(max_path_m), tol, np.float32(min_margin), np.float32(max_chi2),
+        bool(confidence), *out)
+    if not confidence:
+        out[3] = None
     return UnwrapResult(*out)
 
 
