@@ -13,8 +13,24 @@ import numpy as np
 
 from ..kernels import ENABLED, JIT_OPTIONS as _JIT, njit
 
+if ENABLED:
+    from numba.core import types as _types
+    from numba.extending import intrinsic as _intrinsic
+
+    @_intrinsic
+    def fma32(typingctx, a, b, c):
+        """``a * b + c`` rounded once (llvm.fma), as cv2's kernels compute with FMA."""
+        sig = _types.float32(_types.float32, _types.float32, _types.float32)
+
+        def codegen(context, builder, signature, args):
+            return builder.fma(*args)
+        return sig, codegen
+else:
+    def fma32(a, b, c):
+        return np.float32(np.float64(a) * np.float64(b) + np.float64(c))
+
 __all__ = ["ENABLED", "amplitude_root", "confidence", "depth_and_flags", "ending_backscatter",
-           "root_weights", "signed_root", "subtract_backscatter", "unwrap_descattered",
+           "ending_lookup", "fma32", "remap_linear", "root_weights", "signed_root", "subtract_backscatter", "unwrap_descattered",
            "unwrap_ml", "unwrap_to_path"]
 
 
@@ -193,6 +209,92 @@ def ending_backscatter(tab, cos0, sin0, far, ur0, ui0, R0, p0, ur, ui, R, p):
                 ui[i, j] = cr * s0 + sr * c0
                 R[i, j] = r
                 p[i, j] = r * r - one
+
+
+@njit(**_JIT)
+def remap_linear(img, x, y, out):
+    """cv2.remap(img, x, y, INTER_LINEAR, BORDER_REPLICATE) of an (n0, ne, C) float32 table
+    at coordinates inside it (0 <= x <= ne-1, 0 <= y <= n0-1) in OpenCV 5's arithmetic:
+    ``a = fma(p01 - p00, fx, p00)``, ``b = fma(p11 - p10, fx, p10)``, ``fma(b - a, fy, a)``
+    (``tests/test_range_speed.py`` holds it to cv2's bits; :func:`ending_lookup` uses it only
+    where it gives them)."""
+    H, W = x.shape
+    n0, ne, C = img.shape
+    for i in range(H):
+        for j in range(W):
+            _lerp(img, x[i, j], y[i, j], n0, ne, C, out[i, j])
+
+
+@njit(**_JIT, inline="always")
+def _lerp(img, xv, yv, n0, ne, C, dst):
+    x0 = int(np.floor(xv))
+    y0 = int(np.floor(yv))
+    fx = xv - np.float32(x0)
+    fy = yv - np.float32(y0)
+    x1 = min(x0 + 1, ne - 1)
+    y1 = min(y0 + 1, n0 - 1)
+    for c in range(C):
+        p00, p01 = img[y0, x0, c], img[y0, x1, c]
+        p10, p11 = img[y1, x0, c], img[y1, x1, c]
+        a = fma32(p01 - p00, fx, p00)
+        b = fma32(p11 - p10, fx, p10)
+        dst[c] = fma32(b - a, fy, a)
+
+
+@njit(**_JIT)
+def ending_lookup(lx, far, y, img, lpe0, inv_dl, cos0, sin0, ur0, ui0, R0, p0, ur, ui, R, p,
+                  want_cs, cr, sr):
+    """``_EndingDescatterer.backscatter`` after its logarithm, in one pass: the table
+    column ``clip((lx - lpe0) * inv_dl, 0, ne - 1)`` (``lx`` the log of the end's distance
+    from the fog start), the (n0, ne, 3) table read as :func:`remap_linear` reads it, then
+    :func:`ending_backscatter`; where ``far`` the state's values. ``want_cs``: the looked-up
+    cos, sin of psi - phi0 into ``cr``, ``sr`` (1, 0 where far)."""
+    H, W = far.shape
+    n0, ne, _ = img.shape
+    top = np.float32(ne - 1)
+    zero = np.float32(0.0)
+    one = np.float32(1.0)
+    for i in range(H):
+        for j in range(W):
+            if far[i, j]:
+                ur[i, j] = ur0[i, j]
+                ui[i, j] = ui0[i, j]
+                R[i, j] = R0[i, j]
+                p[i, j] = p0[i, j]
+                if want_cs:
+                    cr[i, j] = one
+                    sr[i, j] = zero
+                continue
+            xv = lx[i, j] - lpe0
+            xv = xv * inv_dl
+            if xv < zero:                            # np.clip(x, 0, ne - 1)
+                xv = zero
+            if xv > top:
+                xv = top
+            yv = y[i, j]
+            x0 = int(np.floor(xv))
+            y0 = int(np.floor(yv))
+            fx = xv - np.float32(x0)
+            fy = yv - np.float32(y0)
+            x1 = min(x0 + 1, ne - 1)
+            y1 = min(y0 + 1, n0 - 1)
+            a = fma32(img[y0, x1, 0] - img[y0, x0, 0], fx, img[y0, x0, 0])
+            b = fma32(img[y1, x1, 0] - img[y1, x0, 0], fx, img[y1, x0, 0])
+            c = fma32(b - a, fy, a)
+            a = fma32(img[y0, x1, 1] - img[y0, x0, 1], fx, img[y0, x0, 1])
+            b = fma32(img[y1, x1, 1] - img[y1, x0, 1], fx, img[y1, x0, 1])
+            s_ = fma32(b - a, fy, a)
+            a = fma32(img[y0, x1, 2] - img[y0, x0, 2], fx, img[y0, x0, 2])
+            b = fma32(img[y1, x1, 2] - img[y1, x0, 2], fx, img[y1, x0, 2])
+            r = fma32(b - a, fy, a)
+            a, b = cos0[i, j], sin0[i, j]
+            ur[i, j] = c * a - s_ * b
+            ui[i, j] = c * b + s_ * a
+            R[i, j] = r
+            p[i, j] = r * r - one
+            if want_cs:
+                cr[i, j] = c
+                sr[i, j] = s_
 
 
 @njit(**_JIT)

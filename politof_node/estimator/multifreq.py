@@ -27,6 +27,7 @@ path.
 """
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from typing import Dict, List, Optional
 
@@ -73,6 +74,24 @@ class MultiFrequencyResult:
     def ambiguous_fraction(self) -> float:
         """Share of pixels whose unwrapping was ambiguous."""
         return float(np.count_nonzero(self.ambiguous)) / self.ambiguous.size
+
+
+@functools.lru_cache(maxsize=1)
+def _lookup_matches_cv2() -> bool:
+    """Whether :func:`~.kernels.remap_linear` gives cv2.remap's bits here (its bilinear
+    arithmetic is OpenCV 5's with FMA, which cv2 dispatches to on CPUs that have it): a probe
+    table read at random and edge coordinates. Otherwise the table is read by cv2.remap."""
+    if not kernels.ENABLED:
+        return False
+    rng = np.random.default_rng(0)
+    img = rng.uniform(-1, 2, (9, 256, 3)).astype(np.float32)
+    x = rng.uniform(0, 255, (64, 64)).astype(np.float32)
+    y = rng.uniform(0, 8, (64, 64)).astype(np.float32)
+    x[0], y[1], x[2, :8], y[3, :8] = 255, 8, 0, 0
+    ref = cv2.remap(img, x, y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    got = np.empty_like(ref)
+    kernels.remap_linear(img, x, y, got)
+    return bool(np.array_equal(ref, got))
 
 
 @dataclass
@@ -144,25 +163,32 @@ class _EndingDescatterer(Descatterer):
         x = np.subtract(pe, t["p0min"])
         np.maximum(x, np.float32(1e-3), out=x)
         np.log(x, out=x)
-        x -= t["lpe0"]
-        x *= t["inv_dl"]
-        np.clip(x, 0, t["ne"] - 1, out=x)
-        x[far] = 0
-        out = cv2.remap(t["img"], x, t["y"], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-        if self._fused:
-            ur, ui, R, p = (np.empty(g.shape, np.float32) for _ in range(4))
-            kernels.ending_backscatter(out, g.cos_phi0, g.sin_phi0, far, self._ur, self._ui,
-                                       self._R, self._p, ur, ui, R, p)
-        else:
-            cr, sr, R = cv2.split(out)
-            ur = cr * g.cos_phi0 - sr * g.sin_phi0
-            ui = cr * g.sin_phi0 + sr * g.cos_phi0
-            p = R * R - np.float32(1)
-            for new, old in ((ur, self._ur), (ui, self._ui), (R, self._R), (p, self._p)):
-                np.copyto(new, old, where=far)
         psi = None
+        if self._fused and _lookup_matches_cv2():
+            ur, ui, R, p = (np.empty(g.shape, np.float32) for _ in range(4))
+            cr, sr = (np.empty(g.shape, np.float32) for _ in range(2)) if phase else (ur, ui)
+            kernels.ending_lookup(x, far, t["y"], t["img"], t["lpe0"], t["inv_dl"],
+                                  g.cos_phi0, g.sin_phi0, self._ur, self._ui, self._R,
+                                  self._p, ur, ui, R, p, phase, cr, sr)
+        else:
+            x -= t["lpe0"]
+            x *= t["inv_dl"]
+            np.clip(x, 0, t["ne"] - 1, out=x)
+            x[far] = 0
+            out = cv2.remap(t["img"], x, t["y"], cv2.INTER_LINEAR,
+                            borderMode=cv2.BORDER_REPLICATE)
+            cr, sr, R = cv2.split(out)
+            if self._fused:
+                ur, ui, p = (np.empty(g.shape, np.float32) for _ in range(3))
+                kernels.ending_backscatter(out, g.cos_phi0, g.sin_phi0, far, self._ur,
+                                           self._ui, self._R, self._p, ur, ui, R, p)
+            else:
+                ur = cr * g.cos_phi0 - sr * g.sin_phi0
+                ui = cr * g.sin_phi0 + sr * g.cos_phi0
+                p = R * R - np.float32(1)
+                for new, old in ((ur, self._ur), (ui, self._ui), (R, self._R), (p, self._p)):
+                    np.copyto(new, old, where=far)
         if phase:
-            cr, sr, _ = cv2.split(out)
             psi = g.phi0.astype(np.float32) + np.arctan2(sr, cr)
             np.copyto(psi, self._psi, where=far)
         return Backscatter(ur, ui, R, p, psi)
