@@ -130,6 +130,7 @@ class Descatterer:
         self._read2_k = np.float32(settings.read_noise_dn ** 2 * 0.5 * sd_scale ** 2)
         self._smooth = int(settings.backscatter_smoothing_px)
         self._bufs = {}
+        self._aw = None
         #: path corrections ``(L, phase, state) -> L`` [m], applied in order by the tail
         self.corrections: List[Callable] = self._corrections()
         self.set_state(None)
@@ -187,6 +188,18 @@ class Descatterer:
                          interpolation=cv2.INTER_AREA)
         den = cv2.resize(w, small, interpolation=cv2.INTER_AREA)
         low = np.zeros_like(num)
+        np.divide(num, den, out=low, where=den > np.float32(1e-3))
+        return cv2.resize(low, (W, H), interpolation=cv2.INTER_LINEAR)
+
+    def _smooth_weighed(self, aw):
+        """:meth:`_smooth_amplitude` from ``aw`` (H, W, 2): A times the weight and the
+        weight (:func:`~.kernels.weigh_amplitude`)."""
+        H, W = aw.shape[:2]
+        n = 2 * self._smooth + 1
+        small = (max(1, -(-W // n)), max(1, -(-H // n)))
+        sums = cv2.resize(aw, small, interpolation=cv2.INTER_AREA)
+        num, den = sums[..., 0], sums[..., 1]
+        low = np.zeros(num.shape, np.float32)
         np.divide(num, den, out=low, where=den > np.float32(1e-3))
         return cv2.resize(low, (W, H), interpolation=cv2.INTER_LINEAR)
 
@@ -256,8 +269,13 @@ class Descatterer:
             kernels.amplitude_root(mr, mi, s, self._ur, self._ui, self._R, self._p,
                                    self._k0, m2, A, nob, ok)
             if self._smooth:
-                ok &= ~cross.saturated
-                A = self._smooth_amplitude(A, ok)
+                # A w and w (w: a root and no saturated tap) interleaved, so that one
+                # two-channel resize averages both (the bits of two one-channel ones)
+                aw = self._aw
+                if aw is None:
+                    aw = self._aw = np.empty(g.shape + (2,), np.float32)
+                kernels.weigh_amplitude(A, ok, cross.saturated, aw)
+                A = self._smooth_weighed(aw)
             zr, zi = B("zr"), B("zi")
             kernels.subtract_backscatter(mr, mi, A, self._ur, self._ui, zr, zi)
         else:

@@ -30,8 +30,9 @@ else:
         return np.float32(np.float64(a) * np.float64(b) + np.float64(c))
 
 __all__ = ["ENABLED", "amplitude_root", "confidence", "depth_and_flags", "ending_backscatter",
-           "ending_lookup", "fma32", "remap_linear", "root_weights", "signed_root", "subtract_backscatter", "unwrap_descattered",
-           "unwrap_ml", "unwrap_to_path"]
+           "ending_lookup", "fma32", "remap_linear", "root_weights", "signed_root",
+           "subtract_backscatter", "unwrap_descattered", "unwrap_ml", "unwrap_to_path",
+           "weigh_amplitude"]
 
 
 @njit(**_JIT)
@@ -59,6 +60,20 @@ def amplitude_root(mr, mi, s, ur, ui, R, p, k0, m2, A, nob, ok):
             good = (den > zero) and not neg
             ok[i, j] = good
             A[i, j] = r / den if good else zero
+
+
+@njit(**_JIT)
+def weigh_amplitude(A, ok, saturated, aw):
+    """What ``Descatterer._smooth_amplitude`` averages, interleaved: ``aw[..., 1]`` the
+    weight w = 1 where ``ok`` and not ``saturated``, else 0; ``aw[..., 0]`` = A w."""
+    H, W = A.shape
+    one = np.float32(1.0)
+    zero = np.float32(0.0)
+    for i in range(H):
+        for j in range(W):
+            w = one if (ok[i, j] and not saturated[i, j]) else zero
+            aw[i, j, 0] = A[i, j] * w
+            aw[i, j, 1] = w
 
 
 @njit(**_JIT)
