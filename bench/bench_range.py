@@ -5,7 +5,7 @@ multi-frequency ToF on the same cross frames with the same unwrapping (``cross-m
     python bench/bench_range.py [--scene bench|corridor|road] [--size 160x120]
                                 [--visibilities 0,15,8,4] [--seed 0] [--min-amplitude 2]
                                 [--timing-size 640x480] [--repeat 20] [--no-timing]
-                                [--wrap-table]
+                                [--timing-visibilities 8,0] [--stages] [--wrap-table]
 
 Prints, per visibility V (sigma_t = 3.912 / V; 0: clear air) and range bin (0-1.87,
 1.87-4, 4-8, 8+ m), over the scene's object pixels (the simulator's corridor and road:
@@ -21,8 +21,13 @@ the pixels that see an object; the benchmark's own corridor: every lit surface p
 
 Then the set's unambiguous range, with ``--wrap-table`` the wrong-wrap and ambiguous shares
 of candidate sets against the amplitude SNR (synthetic phasors, the unwrapping of
-:mod:`politof_node.estimator.unwrap`), and the time of descattering and unwrapping all F
-frequencies of one depth frame at ``--timing-size`` on one core.
+:mod:`politof_node.estimator.unwrap`), and the CPU time of descattering and unwrapping all
+F frequencies of one depth frame at ``--timing-size`` on one core (``thread_time``, the
+process pinned to one core: the machine is shared, so wall time is printed beside it), in
+the benchmark corridor at each of ``--timing-visibilities`` (at 8 m the first unwrapping
+puts every pixel at the backscatter's path and the surface-truncated pass runs on all of
+them; in clear air the state is valid, sigma ~0.003 /m, and both passes run too), with
+``--stages`` by stage.
 
 ``--scene corridor`` or ``road``: the simulator's open scenes (``sim.rangeset``, with their
 ground truth). ``--scene bench`` (the default until those were there): a corridor 2 m wide
@@ -181,35 +186,83 @@ def wrap_table(freq_sets, snrs, n=200_000, seed=0):
         print(f"{name:>14} {unambiguous_path_m(fs) / 2:8.2f} " + " ".join(f"{c:>15}" for c in cells))
 
 
+def _cpu_ms(fn, repeat):
+    """(median, min) CPU time [ms] of ``fn()`` on this thread over ``repeat`` calls."""
+    cs = []
+    for _ in range(repeat):
+        c0 = time.thread_time()
+        fn()
+        cs.append(time.thread_time() - c0)
+    return 1e3 * float(np.median(cs)), 1e3 * float(np.min(cs))
+
+
+def stages(d, crosses, repeat):
+    """CPU time [ms] (median, min) of each stage of one depth frame of the multi-frequency
+    descatterer ``d`` (confidence off), as ``MultiFrequencyDescatterer.descatter`` runs
+    them."""
+    out = {}
+    ds = d.descatterers
+    res = {f: ds[f].descatter(crosses[f], confidence=False) for f in d.freqs}
+    uw = d._unwrap(res, crosses, False)
+    for f in d.freqs:
+        out[f"pass 1: descatter {f / 1e6:g} MHz"] = _cpu_ms(
+            lambda: ds[f].descatter(crosses[f], confidence=False), repeat)
+    out["pass 1: unwrap"] = _cpu_ms(lambda: d._unwrap(res, crosses, False), repeat)
+    if d.truncate and ds[d.ref].active and np.isfinite(uw.path).any():
+        for f in d.freqs:
+            pe = uw.path / d.geometries[f].mpr
+            out[f"pass 2: backscatter {f / 1e6:g} MHz"] = _cpu_ms(
+                lambda: ds[f].backscatter(pe, phase=f == d.ref), repeat)
+            bs = ds[f].backscatter(pe, phase=f == d.ref)
+            out[f"pass 2: remove {f / 1e6:g} MHz"] = _cpu_ms(
+                lambda: ds[f].remove(crosses[f], bs, confidence=False), repeat)
+        res = {f: ds[f].descatter_ending(crosses[f], uw.path / d.geometries[f].mpr,
+                                         confidence=False, phase=f == d.ref) for f in d.freqs}
+        out["pass 2: unwrap"] = _cpu_ms(lambda: d._unwrap(res, crosses, False), repeat)
+        uw = d._unwrap(res, crosses, False)
+    out["depth, flags"] = _cpu_ms(lambda: d._result(res, uw, False), repeat)
+    return out
+
+
 def timing(args, freqs):
-    """ms per depth frame of descattering + unwrapping all F frequencies on one core."""
+    """CPU ms per depth frame of descattering + unwrapping all F frequencies on one core,
+    in the benchmark corridor at each of ``--timing-visibilities``, and by stage."""
     from politof_node.methods import get_method, make_context
     from politof_node.methods.ranging import frequency_pairs
     if hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
     W, H = args.timing_size
-    world = corridor_world(W, H, 8.0, args.seed)
-    cap = world.capture(fmod_hz=freqs)
-    cal = calibration(world, freqs, args.fog_start)
-    st = settings(args, freqs)
-    ctx = make_context(cap, cal, st)
-    m = get_method("range")
-    state = m.estimate(ctx)
-    pairs = frequency_pairs(ctx)
-    d = m.descatterer(ctx, state, sorted(pairs))
-    crosses = {f: p.cross for f, p in pairs.items()}
-    for conf in (False, True):
-        d.descatter(crosses, confidence=conf)                 # warm: kernels, buffers
-        ts, cs = [], []
-        for _ in range(args.repeat):
-            c0, t0 = time.thread_time(), time.perf_counter()
-            d.descatter(crosses, confidence=conf)
-            ts.append(time.perf_counter() - t0)
-            cs.append(time.thread_time() - c0)
-        print(f"descattering + unwrapping {len(freqs)} frequencies at {W}x{H}"
-              f"{' with confidence' if conf else ''}: median {1e3 * np.median(ts):.1f} ms wall, "
-              f"{1e3 * np.median(cs):.1f} ms CPU (one core; load average "
-              f"{os.getloadavg()[0]:.2f})")
+    for V in (float(x) for x in args.timing_visibilities.split(",")):
+        world = corridor_world(W, H, V, args.seed)
+        cap = world.capture(fmod_hz=freqs)
+        cal = calibration(world, freqs, args.fog_start)
+        st = settings(args, freqs)
+        ctx = make_context(cap, cal, st)
+        m = get_method("range")
+        state = m.estimate(ctx)
+        pairs = frequency_pairs(ctx)
+        d = m.descatterer(ctx, state, sorted(pairs))
+        crosses = {f: p.cross for f, p in pairs.items()}
+        res = d.descatter(crosses, confidence=False)
+        print(f"\nbench corridor, {'V = %g m' % V if V else 'clear air'} at {W}x{H}: state "
+              f"{'valid' if state.valid else 'not valid'} (sigma {state.sigma_per_m:.3f} /m), "
+              f"depth at {100 * np.isfinite(res.depth).mean():.1f} % of the pixels")
+        for conf in (False, True):
+            d.descatter(crosses, confidence=conf)             # warm: kernels, buffers
+            ts, cs = [], []
+            for _ in range(args.repeat):
+                c0, t0 = time.thread_time(), time.perf_counter()
+                d.descatter(crosses, confidence=conf)
+                ts.append(time.perf_counter() - t0)
+                cs.append(time.thread_time() - c0)
+            print(f"descattering + unwrapping {len(freqs)} frequencies at {W}x{H}"
+                  f"{' with confidence' if conf else ''}: median {1e3 * np.median(ts):.1f} ms "
+                  f"wall, {1e3 * np.median(cs):.1f} ms CPU (min {1e3 * np.min(cs):.1f}; one "
+                  f"core; load average {os.getloadavg()[0]:.2f})")
+        if args.stages:
+            print("  by stage, CPU ms median (min):")
+            for k, (med, mn) in stages(d, crosses, args.repeat).items():
+                print(f"    {k:<34} {med:6.2f} ({mn:.2f})")
 
 
 def main(argv=None) -> int:
@@ -231,6 +284,9 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--timing-size", type=size, default=(640, 480))
     ap.add_argument("--repeat", type=int, default=20)
+    ap.add_argument("--timing-visibilities", default="8,0",
+                    help="visibilities [m] of the timing runs, comma list; 0 is clear air")
+    ap.add_argument("--stages", action="store_true", help="time each stage too")
     ap.add_argument("--no-timing", action="store_true")
     ap.add_argument("--wrap-table", action="store_true")
     args = ap.parse_args(argv)

@@ -30,9 +30,9 @@ else:
         return np.float32(np.float64(a) * np.float64(b) + np.float64(c))
 
 __all__ = ["ENABLED", "amplitude_root", "confidence", "depth_and_flags", "ending_backscatter",
-           "ending_lookup", "fma32", "remap_linear", "root_weights", "signed_root",
-           "subtract_backscatter", "unwrap_descattered", "unwrap_ml", "unwrap_to_path",
-           "weigh_amplitude"]
+           "ending_distance", "ending_lookup", "fma32", "remap_linear", "root_weights",
+           "signed_root", "subtract_backscatter", "unwrap_descattered", "unwrap_ml",
+           "unwrap_to_path", "weigh_amplitude"]
 
 
 @njit(**_JIT)
@@ -254,6 +254,21 @@ def _lerp(img, xv, yv, n0, ne, C, dst):
         a = fma32(p01 - p00, fx, p00)
         b = fma32(p11 - p10, fx, p10)
         dst[c] = fma32(b - a, fy, a)
+
+
+@njit(**_JIT)
+def ending_distance(phi_end, p0min, floor, far, x):
+    """``far`` = phi_end is NaN, ``x = max(phi_end - p0min, floor)`` (NaN where far): what
+    ``_EndingDescatterer.backscatter`` takes the logarithm of."""
+    H, W = phi_end.shape
+    for i in range(H):
+        for j in range(W):
+            pe = phi_end[i, j]
+            far[i, j] = np.isnan(pe)
+            v = pe - p0min
+            if v < floor:                            # np.maximum: NaN stays NaN
+                v = floor
+            x[i, j] = v
 
 
 @njit(**_JIT)

@@ -159,9 +159,13 @@ class _EndingDescatterer(Descatterer):
         t = self._tab
         g = self.geometry
         pe = np.asarray(phi_end, np.float32)
-        far = np.isnan(pe)
-        x = np.subtract(pe, t["p0min"])
-        np.maximum(x, np.float32(1e-3), out=x)
+        if self._fused:
+            far, x = np.empty(g.shape, np.bool_), np.empty(g.shape, np.float32)
+            kernels.ending_distance(pe, t["p0min"], np.float32(1e-3), far, x)
+        else:
+            far = np.isnan(pe)
+            x = np.subtract(pe, t["p0min"])
+            np.maximum(x, np.float32(1e-3), out=x)
         np.log(x, out=x)
         psi = None
         if self._fused and _lookup_matches_cv2():
