@@ -272,7 +272,8 @@ def main(argv=None) -> int:
     ap.add_argument("--scene", default="bench", choices=("bench", "corridor", "road"))
     ap.add_argument("--size", type=size, default=(160, 120))
     ap.add_argument("--visibilities", default="0,15,8,4",
-                    help="visibilities [m], comma list; 0 is clear air")
+                    help="visibilities [m], comma list; 0 is clear air; empty: none (timing "
+                         "only)")
     ap.add_argument("--freqs", default="80e6,60e6,50e6")
     ap.add_argument("--eta", type=float, default=None,
                     help="unwrap_backscatter_error (default: the settings' default)")
@@ -296,7 +297,7 @@ def main(argv=None) -> int:
     freqs = [float(x) for x in args.freqs.split(",")]
     print(f"frequency set {', '.join(f'{f / 1e6:g}' for f in freqs)} MHz: unambiguous range "
           f"{unambiguous_range_of_set_m(freqs):.2f} m; unwrap_backscatter_error {args.eta:g}")
-    for V in (float(x) for x in args.visibilities.split(",")):
+    for V in (float(x) for x in args.visibilities.split(",") if x.strip()):
         run_visibility(V, args, freqs)
     if args.wrap_table:
         wrap_table([[80e6, 60e6], [80e6, 60e6, 50e6], [80e6, 70e6, 60e6], [100e6, 80e6, 60e6],

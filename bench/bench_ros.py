@@ -164,7 +164,7 @@ def node_config_args(args, master, timing_log: str = "") -> dict:
         cfg["timing_log"] = timing_log
     for kv in args.set:
         key, _, value = kv.partition("=")
-        if key not in cfg:
+        if key not in cfg and key != "settings":
             raise SystemExit(f"--set {kv}: not a processing node parameter "
                              f"(config/processing_node.yaml: {', '.join(cfg)})")
         cfg[key] = yaml.safe_load(value)
@@ -186,6 +186,11 @@ def machine_times():
     return total - idle - steal, steal, total
 
 
+def _freqs(args):
+    """The ``--frequencies`` set [Hz] (empty: one frequency, the simulator's)."""
+    return [float(x) for x in args.frequencies.split(",") if x.strip()]
+
+
 def publish_role(args) -> int:
     """``--role publish``: the taps source in a process of its own. Renders the captures,
     waits for the processing node, publishes, then prints one JSON line of figures."""
@@ -197,7 +202,14 @@ def publish_role(args) -> int:
     rospy.init_node("bench_publisher", anonymous=False, disable_signals=True)
     world = World.from_params(scene=args.scene, fog=args.fog, width=args.width,
                               height=args.height, seed=0)
-    pairs = [capture_msgs(world.capture(), rospy.Time(0)) for _ in range(args.distinct)]
+    freqs = _freqs(args)
+    if freqs:
+        # a frequency set: each cross "frame" is the next frequency's, in the set's order
+        # (as the driver streams it), each parallel refresh at the frequency just sent
+        caps = [world.capture(fmod_hz=freqs) for _ in range(args.distinct)]
+        pairs = [capture_msgs(c.at_frequency(f), rospy.Time(0)) for c in caps for f in freqs]
+    else:
+        pairs = [capture_msgs(world.capture(), rospy.Time(0)) for _ in range(args.distinct)]
     pub = rospy.Publisher("/bench/taps", PolarTaps, queue_size=2, tcp_nodelay=True)
     deadline = time.monotonic() + 60
     while pub.get_num_connections() < 1:
@@ -220,13 +232,14 @@ def publish_role(args) -> int:
         seq += 1
 
     while published < args.frames:
-        send(pairs[seq % len(pairs)][0])                       # a cross frame
+        k = published % len(pairs) if freqs else seq % len(pairs)
+        send(pairs[k][0])                                      # a cross frame
         published += 1
         now = time.monotonic()
         if now - last_parallel >= args.parallel_every_s:       # a parallel refresh, between
             last_parallel = now                                # two cross frames
             time.sleep(period / 2)
-            send(pairs[seq % len(pairs)][1])
+            send(pairs[k if freqs else seq % len(pairs)][1])
             parallels += 1
         if period:
             next_t += period
@@ -248,8 +261,9 @@ def run_publisher(args, master):
     from sensor_msgs.msg import Image, PointCloud2
 
     timing = master.home / "processing_timing.csv"
+    extra = {"calibration": str(Path(args.calibration).resolve())} if args.calibration else {}
     launch = Launch(master, "politof.launch", ns="bench", driver="false",
-                    cloud=str(args.cloud).lower(), method=args.method,
+                    cloud=str(args.cloud).lower(), method=args.method, **extra,
                     **node_config_args(args, master, str(timing))).start()
     pub_proc = None
     try:
@@ -270,6 +284,8 @@ def run_publisher(args, master):
                "--width", str(args.width), "--height", str(args.height),
                "--scene", str(args.scene), "--fog", args.fog, "--distinct", str(args.distinct),
                "--parallel-every-s", str(args.parallel_every_s)]
+        if args.frequencies:
+            cmd += ["--frequencies", args.frequencies]
         pub_proc = subprocess.Popen(cmd, env=master.env, stdout=subprocess.PIPE, text=True)
         # CPU is counted from the warm-up'th depth frame to the end
         mem, mark0 = [], None
@@ -512,6 +528,13 @@ def main(argv=None) -> int:
     p.add_argument("--cloud", action="store_true", help="also run cloud_node")
     p.add_argument("--method", default="polarimetric",
                    help="the processing node's method (publisher source)")
+    p.add_argument("--frequencies", default="",
+                   help="publisher source: a frequency set [Hz], comma list (e.g. "
+                        "80e6,60e6,50e6): the cross frames cycle through it at --rate, a "
+                        "depth frame per set (method range or cross-mf, the node's "
+                        "frequencies_hz: --set 'settings={frequencies_hz: [...], ...}')")
+    p.add_argument("--calibration", default="",
+                   help="the processing node's calibration file (e.g. fog_end null)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="a processing node parameter for this run (repeatable), e.g. "
                         "--set gil_switch_interval_s=0.005")

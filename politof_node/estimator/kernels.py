@@ -57,7 +57,7 @@ def amplitude_root(mr, mi, s, ur, ui, R, p, k0, m2, A, nob, ok):
             den = np.sqrt(disc) - q
             neg = r < zero
             nob[i, j] = neg
-            good = (den > zero) and not neg
+            good = (den > zero) > neg             # den > 0 and not neg
             ok[i, j] = good
             A[i, j] = r / den if good else zero
 
@@ -71,7 +71,7 @@ def weigh_amplitude(A, ok, saturated, aw):
     zero = np.float32(0.0)
     for i in range(H):
         for j in range(W):
-            w = one if (ok[i, j] and not saturated[i, j]) else zero
+            w = one if ok[i, j] > saturated[i, j] else zero     # ok and not saturated
             aw[i, j, 0] = A[i, j] * w
             aw[i, j, 1] = w
 
