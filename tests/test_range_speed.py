@@ -2,7 +2,6 @@
 references they replace: the unwrapping with each phase's sd computed on the way, the
 unrolled three-frequency search, the table read of the surface-truncated pass, the
 interleaved smoothing, the skipped truncated pass. Same bits unless said otherwise."""
-import dataclasses
 import json
 import os
 import subprocess

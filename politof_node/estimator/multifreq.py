@@ -16,7 +16,12 @@ their noise (:mod:`.unwrap`):
 3. with ``truncate`` (default: when ``fog_end`` is None), every frequency is descattered
    once more with its integrals ending at the unwrapped surface (light scattered beyond a
    surface never returns: eq. (16)'s psi and R for integrals on [phi0, phi_T], looked up in
-   a table over (phi0, phi_end) built once per state), and unwrapped again.
+   a table over (phi0, phi_end) built once per state), and unwrapped again; skipped when the
+   first unwrapping gave no pixel a path (the pass would give the same bits).
+
+Each frequency's backscatter removal is two separable steps (:class:`_EndingDescatterer`):
+the model, ``backscatter(phi_end) -> Backscatter`` (per pixel), and the removal,
+``remove(frame, backscatter)``; a backscatter model of its own replaces the first.
 
 Noise of a descattered phase: ``sd = sqrt(var_c + (eta*A)^2) / |z_T|`` [rad] with ``var_c``
 the phasor component variance of the cross frame's tap noise (``sigma.component_variance``)

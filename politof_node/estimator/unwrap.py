@@ -28,7 +28,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from functools import reduce
-from typing import Sequence
+from typing import Optional, Sequence
 
 import numpy as np
 
@@ -69,14 +69,15 @@ def phase_sd_rad(amplitude, component_var):
 class UnwrapResult:
     """Per-pixel outcome (all (H, W)): ``path`` [m] float32 (NaN: ambiguous or no data);
     ``chi2`` of the best hypothesis and ``margin`` chi2_second - chi2_best (inf with one
-    hypothesis); ``confidence`` in [0, 1] (0 where ambiguous); ``ambiguous`` bool (the
+    hypothesis); ``confidence`` in [0, 1] (0 where ambiguous; None when not asked for,
+    :func:`unwrap_descattered`); ``ambiguous`` bool (the
     pixel had usable phases but failed a test); ``wraps`` the highest frequency's wrap count
     (-1: none)."""
 
     path: np.ndarray
     chi2: np.ndarray
     margin: np.ndarray
-    confidence: np.ndarray
+    confidence: Optional[np.ndarray]
     ambiguous: np.ndarray
     wraps: np.ndarray
 
