@@ -91,10 +91,14 @@ def visible_mask(world, cap, f_hz: float):
     return np.isfinite(cap.depth_gt) & (direct > 3 * tap_sd)
 
 
-def calibration(world, freqs, fog_start_m: float = WINDOW_M):
-    from politof_node.config import Calibration, FogStart
+def calibration(world, freqs, fog_start_m: float = WINDOW_M, nearfield: bool = True):
+    """The open scene's calibration: the window's fog start, ``fog_end`` null, k0 per
+    frequency, and with ``nearfield`` the near-field constants (``NearField()``'s defaults:
+    the emission exponent and polarizer leak of the rig, the phase function of water fog)."""
+    from politof_node.config import Calibration, FogStart, NearField
     return Calibration(fog_start=FogStart("plane", fog_start_m), fog_end=None,
-                       k0_by_fmod={int(round(f / 1e6)): world.sensor.k0(f) for f in freqs})
+                       k0_by_fmod={int(round(f / 1e6)): world.sensor.k0(f) for f in freqs},
+                       nearfield=NearField() if nearfield else None)
 
 
 def scene_world(args, V: float):
@@ -113,7 +117,7 @@ def run_visibility(V, args, freqs):
     from politof_node.methods import get_method, make_context
     world, has_truth = scene_world(args, V)
     cap = world.capture(fmod_hz=freqs)
-    cal = calibration(world, freqs, args.fog_start)
+    cal = calibration(world, freqs, args.fog_start, not args.closed_forms)
     st = settings(args, freqs)
     ctx = make_context(cap, cal, st)
     gt = cap.depth_gt
@@ -151,8 +155,11 @@ def run_visibility(V, args, freqs):
                   f"{100 * gshare:6.2f}% {rmse:8.2f}")
             rows.append((V, name, m, cover, gshare, rmse))
     amb = float(np.mean(outs["range"].images["ambiguous"]))
-    print(f"  range: ambiguous {100 * amb:.1f} % of pixels; state sigma "
-          f"{outs['range'].state.sigma_per_m:.3f} /m of path (true {3.912 / V if V else 0:.3f})")
+    st_ = outs["range"].state
+    alpha = cal.alpha
+    print(f"  range: ambiguous {100 * amb:.1f} % of pixels; fog test "
+          f"{'fog' if st_.fog_present else 'no fog'} (earliness {st_.earliness:.3f}); state "
+          f"sigma_t {alpha * st_.sigma_per_m:.3f} /m (true {3.912 / V if V else 0:.3f})")
     return rows
 
 
@@ -190,7 +197,7 @@ def timing(args, freqs):
     W, H = args.timing_size
     world = corridor_world(W, H, 8.0, args.seed)
     cap = world.capture(fmod_hz=freqs)
-    cal = calibration(world, freqs, args.fog_start)
+    cal = calibration(world, freqs, args.fog_start, not args.closed_forms)
     st = settings(args, freqs)
     ctx = make_context(cap, cal, st)
     m = get_method("range")
@@ -225,6 +232,8 @@ def main(argv=None) -> int:
                     help="unwrap_backscatter_error (default: the settings' default)")
     ap.add_argument("--fog-start", type=float, default=WINDOW_M,
                     help="the calibration's fog start plane [m] (default: the window)")
+    ap.add_argument("--closed-forms", action="store_true",
+                    help="the calibration without near-field constants: the closed forms")
     ap.add_argument("--dop-origin", default="fog_start", choices=("fog_start", "camera"))
     ap.add_argument("--min-amplitude", type=float, default=2.0,
                     help="min_amplitude_dn [DN] (the settings' default is 4)")

@@ -68,6 +68,41 @@ class FogStart:
 
 
 @dataclass
+class NearField:
+    """Constants of the near-field backscatter model of an open scene (docs/RANGE.md, "The
+    near field"; :mod:`politof_node.estimator.nearfield`): the source's emission falls off
+    as ``cos^emission_cos_power`` of the angle from its axis (+z; its position is
+    ``light_offset_m``); the fog's phase function is the two-term Henyey-Greenstein
+    ``(1 - phase_back_fraction) HG(phase_g) + phase_back_fraction HG(-phase_g_back)``;
+    ``polarizer_leak`` the detector polarizer's transmission across its axis (1 / extinction
+    ratio). Measured as docs/RANGE.md says (the emission profile on a flat wall, the leak from
+    the datasheet or a parallel/cross pair of a polarizing target, the phase function's
+    backward lobe from the polarization difference of a fog capture)."""
+
+    emission_cos_power: float = 3.0
+    phase_g: float = 0.85
+    phase_back_fraction: float = 0.03
+    phase_g_back: float = 0.7
+    polarizer_leak: float = 1e-3
+
+    def __post_init__(self):
+        for name in ("emission_cos_power", "phase_g", "phase_back_fraction", "phase_g_back",
+                     "polarizer_leak"):
+            setattr(self, name, _number(f"nearfield.{name}", getattr(self, name)))
+        if not self.emission_cos_power >= 0:
+            raise ConfigError(f"nearfield.emission_cos_power: must be >= 0, got "
+                              f"{self.emission_cos_power}")
+        if not -1 < self.phase_g < 1 or not 0 <= self.phase_g_back < 1:
+            raise ConfigError("nearfield.phase_g must be in (-1, 1) and phase_g_back in [0, 1)")
+        if not 0 <= self.phase_back_fraction <= 1:
+            raise ConfigError(f"nearfield.phase_back_fraction: must be in [0, 1], got "
+                              f"{self.phase_back_fraction}")
+        if not 0 <= self.polarizer_leak < 0.5:
+            raise ConfigError(f"nearfield.polarizer_leak: must be in [0, 0.5), got "
+                              f"{self.polarizer_leak}")
+
+
+@dataclass
 class Calibration:
     """Constants of one camera + polarizer + source setup (all measurable, issue 6)."""
 
@@ -111,8 +146,16 @@ class Calibration:
     #: demodulation contrast falls with frequency; a frequency not listed uses ``k0``),
     #: applied by :meth:`at_frequency` (docs/RANGE.md)
     k0_by_fmod: dict = field(default_factory=dict)
+    #: the near-field backscatter model of an open scene (:class:`NearField`; None: the
+    #: closed forms of METHOD.md, the chamber's); used by the multi-frequency ``range``
+    #: method when ``fog_end`` is null
+    nearfield: Optional[NearField] = None
 
     def __post_init__(self):
+        if isinstance(self.nearfield, dict):
+            self.nearfield = from_dict(NearField, self.nearfield)
+        if not isinstance(self.nearfield, (NearField, type(None))):
+            raise ConfigError("nearfield: expected a mapping of the near-field constants or null")
         if isinstance(self.fog_start, dict):
             self.fog_start = FogStart(**self.fog_start)
         if isinstance(self.fog_end, dict):

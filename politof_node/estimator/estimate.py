@@ -13,6 +13,7 @@ from ..config import Calibration, Settings
 from ..geometry import Geometry
 from ..phasor import Frame
 from .descatter import RobustDescatterer
+from .nearfield import NearFieldParams, estimate_sigma_t
 from .options import RobustSettings
 from .sigma import (_stride, component_variance, fog_presence, per_pixel_sigma,
                     truncated_sigma_map, weighted_median)
@@ -106,3 +107,34 @@ def estimate_state_robust(parallel: Frame, cross: Frame, geometry: Geometry, cal
     d.set_state(dataclasses.replace(first, fog_present=True))
     phase_T = d.descatter(cross, confidence=False).phase
     return state_from(*truncated_sigma_map(parallel, cross, g, settings, phase_T))
+
+
+def estimate_state_nearfield(parallel: Frame, cross: Frame, geometry: Geometry,
+                             calib: Calibration, settings: Settings,
+                             stamp: Optional[float] = None) -> ScatteringState:
+    """The scattering state of an open scene with the near-field model (calibration
+    ``nearfield``, :mod:`.nearfield`): the fog-presence test first (without fog the state
+    is not valid: descattering gives the cross depth bit for bit), then sigma_t from block
+    means of the polarization difference matched to the model's polarized phase
+    (:func:`.nearfield.estimate_sigma_t`); ``sigma`` = sigma_t / alpha per metre of path,
+    in radians of this frequency's path phase, as every state."""
+    g = geometry
+    present, earl, se, n = fog_presence(parallel, cross, g, settings, RobustSettings())
+    dr = parallel.re - cross.re
+    di = parallel.im - cross.im
+    amp = np.hypot(dr, di)
+    sigma, frac, blocks = float("nan"), 0.0, None
+    if present:
+        usable = ~parallel.saturated & ~cross.saturated
+        params = NearFieldParams.from_calibration(calib, g.b)
+        sigma_t, blocks = estimate_sigma_t(dr, di, usable, g.rays, params, calib.alpha,
+                                           g.fmod_hz)
+        sigma = sigma_t / calib.alpha * g.mpr
+        frac = float(np.mean(np.isfinite(blocks)))
+    return ScatteringState(sigma=sigma, sigma_i=calib.alpha * sigma, alpha=calib.alpha,
+                           k0=calib.k0, valid_fraction=frac,
+                           backscatter_energy=_energy(amp, parallel, cross),
+                           fmod_hz=g.fmod_hz, phase_model=settings.phase_model,
+                           dop_origin=settings.dop_origin, stamp=stamp, sigma_map=None,
+                           fog_present=present, earliness=earl, earliness_se=se,
+                           test_pixels=n)

@@ -34,11 +34,12 @@ import cv2
 import numpy as np
 
 from ..config import Calibration, Settings
-from ..geometry import Geometry
+from ..geometry import Geometry, range_from_path_m
 from ..phasor import Frame
 from .descatter import DescatterResult, Descatterer
 from .flags import INVALID, PHASE_RANGE
 from .model import unpolarized_backscatter
+from .nearfield import NearFieldParams, NearFieldTable
 from .sigma import component_variance
 from .state import ScatteringState
 from .unwrap import UnwrapResult, unambiguous_path_m, unwrap
@@ -141,6 +142,52 @@ class _EndingDescatterer(Descatterer):
             self._ur, self._ui, self._R, self._p, self._psi = keep
 
 
+class _NearFieldDescatterer(Descatterer):
+    """A :class:`~.descatter.Descatterer` whose backscatter phase psi and ratio R come from
+    the near-field model of an open scene (:mod:`.nearfield`: the calibration's source
+    offset, emission profile and phase function, integrals ending per pixel at a surface)
+    instead of the closed forms; eq. (16) and the tail are the base class's."""
+
+    def __init__(self, geometry: Geometry, calib: Calibration, settings: Settings):
+        self.params = NearFieldParams.from_calibration(calib, geometry.b)
+        self.table: Optional[NearFieldTable] = None
+        super().__init__(geometry, calib, settings)
+
+    def set_state(self, state: Optional[ScatteringState]) -> None:
+        self.table = None
+        if state is None or not state.valid:
+            super().set_state(None)
+            self.state = state
+            return
+        self.state = state
+        sigma_t = state.alpha * state.sigma_per_m          # sigma per metre = sigma_t / alpha
+        kappa = sigma_t * (1.0 - state.alpha) / state.alpha
+        self.table = NearFieldTable(self.geometry.rays, self.params, sigma_t, kappa,
+                                    self.geometry.fmod_hz)
+        self._set(*self.table.lookup(None))
+        self._k0 = np.float32(state.k0)
+
+    def _set(self, ur, ui, R, psi):
+        self._ur, self._ui, self._R, self._psi = ur, ui, R, psi
+        self._p = R * R - np.float32(1)
+
+    def descatter_ending(self, cross: Frame, phi_end, confidence: bool = True
+                         ) -> DescatterResult:
+        """Descatter ``cross`` with the integrals ending at ``phi_end`` (H, W) [rad of this
+        frequency's path phase] (NaN: no surface, the integrals run on)."""
+        if not self.active:
+            return self.descatter(cross, confidence=confidence)
+        g = self.geometry
+        L = np.asarray(phi_end, np.float64) * g.mpr
+        r_end = range_from_path_m(L, g.vb.astype(np.float64), g.b2)
+        keep = self._ur, self._ui, self._R, self._p, self._psi
+        try:
+            self._set(*self.table.lookup(r_end))
+            return self.descatter(cross, confidence=confidence)
+        finally:
+            self._ur, self._ui, self._R, self._p, self._psi = keep
+
+
 class MultiFrequencyDescatterer:
     """Descattering per frequency and unwrapping over the set (module docstring).
 
@@ -165,8 +212,12 @@ class MultiFrequencyDescatterer:
         self.max_path_m = min(
             float(np.max(g.phase_from_depth(np.full(g.shape, settings.max_depth_m)))) * g.mpr,
             unambiguous_path_m(self.freqs))
-        self.descatterers = {f: _EndingDescatterer(self.geometries[f], calib.at_frequency(f),
-                                                   settings) for f in self.freqs}
+        #: the near-field model (calibration ``nearfield``) in an open scene (``fog_end``
+        #: null); else the closed forms with a table over (phi0, phi_end)
+        self.nearfield = calib.nearfield is not None and calib.fog_end is None
+        kind = _NearFieldDescatterer if self.nearfield else _EndingDescatterer
+        self.descatterers = {f: kind(self.geometries[f], calib.at_frequency(f), settings)
+                             for f in self.freqs}
         self.state: Optional[ScatteringState] = None
 
     def set_state(self, state: Optional[ScatteringState]) -> None:

@@ -16,6 +16,7 @@ import numpy as np
 
 from ..config import ConfigError
 from ..estimator import ScatteringState, estimate_state
+from ..estimator.estimate import estimate_state_nearfield
 from ..estimator.multifreq import MultiFrequencyDescatterer, MultiFrequencyResult
 from ..phasor import PolarizerPair, polarizer_pair
 from .registry import (Method, MethodContext, MethodOutput, NeedsParallelFrame, geometry_for,
@@ -69,8 +70,14 @@ class MultiFrequencyMethod(Method):
         f = with_par[0]
         g = self._geometries(ctx, [f])[f]
         p = pairs[f]
-        return estimate_state(p.parallel, p.cross, g, ctx.calib.at_frequency(f), ctx.settings,
-                              stamp=ctx.stamp)
+        calib = ctx.calib.at_frequency(f)
+        if calib.nearfield is not None and calib.fog_end is None:
+            return estimate_state_nearfield(p.parallel, p.cross, g, calib, ctx.settings,
+                                            stamp=ctx.stamp)
+        # the fog-presence test: without fog the state is not valid and every frequency's
+        # cross phasor is kept, so the depth is cross-mf's bit for bit
+        return estimate_state(p.parallel, p.cross, g, calib, ctx.settings, stamp=ctx.stamp,
+                              fog_test=True)
 
     def descatterer(self, ctx: MethodContext, state: Optional[ScatteringState],
                     freqs) -> MultiFrequencyDescatterer:
