@@ -36,7 +36,7 @@ import numpy as np
 from ..config import Calibration, Settings
 from ..geometry import Geometry, range_from_path_m
 from ..phasor import Frame
-from .descatter import DescatterResult, Descatterer
+from .descatter import DescatterResult, Descatterer, Removal
 from .flags import INVALID, PHASE_RANGE
 from .model import unpolarized_backscatter
 from .nearfield import NearFieldParams, NearFieldTable
@@ -166,6 +166,41 @@ class _NearFieldDescatterer(Descatterer):
                                     self.geometry.fmod_hz)
         self._set(*self.table.lookup(None))
         self._k0 = np.float32(state.k0)
+
+    def _remove(self, cross: Frame) -> Removal:
+        """The amplitude root of eq. (16) with the tap noise taken out of |m|^2 (numpy; the
+        base class's root otherwise, smoothing included).
+
+        ``c = |z_T| + A R`` with ``|z_T|`` the magnitude of a noisy phasor: where the target
+        is weak (every pixel in smoke) ``|m - A u|`` is at least the noise's Rayleigh mean,
+        and the root takes it from ``A R``: A comes out low by ``sd / sqrt(R^2 - 1)``, 2-5
+        DN at 80-50 MHz in 4 m visibility, a residual along the backscatter's phase at
+        every frequency, which unwraps to a phantom near the camera. Squared, eq. (16) is
+        ``(c - A R)^2 = |m - A u|^2``; with ``|m - A u|^2 - 2 var_c`` (var_c the phasor
+        component variance of the cross frame's tap noise) on the right, an unbiased
+        estimate of ``|z_T|^2``, it is the same quadratic with ``r = c^2 - |m|^2 + 2
+        var_c``."""
+        B = self._buf
+        mr, mi, s = cross.re, cross.im, cross.s
+        ur, ui, R = self._ur, self._ui, self._R
+        m2 = self._m2(cross)
+        var2 = np.float32(2) * component_variance(s, self.settings)
+        c = s * self._k0
+        q = mr * ur + mi * ui - c * R                    # Re(m conj(u)) - c R
+        r = c * c - (m2 - var2)                          # c^2 - (|m|^2 - 2 var_c)
+        disc = np.maximum(q * q - self._p * r, np.float32(0))
+        den = np.sqrt(disc) - q
+        nob = r < 0
+        ok = (den > 0) & ~nob
+        A = np.zeros(self.geometry.shape, np.float32)
+        np.divide(r, den, out=A, where=ok)
+        if self._smooth:
+            ok &= ~cross.saturated
+            A = self._smooth_amplitude(A, ok)
+        zr = mr - A * ur
+        zi = mi - A * ui
+        return Removal(A=A, zr=zr, zi=zi, m2=m2, flags=nob.view(np.uint8) << 3,  # NO_BACKSCATTER
+                       psi=self._psi, state=self.state)
 
     def _set(self, ur, ui, R, psi):
         self._ur, self._ui, self._R, self._psi = ur, ui, R, psi
