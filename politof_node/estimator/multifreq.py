@@ -37,10 +37,10 @@ from ..config import Calibration, Settings
 from ..geometry import Geometry, range_from_path_m
 from ..phasor import Frame
 from .descatter import DescatterResult, Descatterer, Removal
-from .flags import INVALID, PHASE_RANGE
+from .flags import INVALID, LOW_AMPLITUDE, PHASE_RANGE
 from .model import unpolarized_backscatter
 from .nearfield import NearFieldParams, NearFieldTable
-from .sigma import component_variance
+from .sigma import component_variance, offset_variance
 from .state import ScatteringState
 from .unwrap import UnwrapResult, unambiguous_path_m, unwrap
 
@@ -73,6 +73,12 @@ class MultiFrequencyResult:
     def ambiguous_fraction(self) -> float:
         """Share of pixels whose unwrapping was ambiguous."""
         return float(np.count_nonzero(self.ambiguous)) / self.ambiguous.size
+
+
+def _chi2_999(dof: int) -> float:
+    """The 99.9 % point of chi2 with ``dof`` degrees of freedom."""
+    from scipy.stats import chi2
+    return float(chi2.ppf(0.999, dof))
 
 
 class _EndingDescatterer(Descatterer):
@@ -165,6 +171,7 @@ class _NearFieldDescatterer(Descatterer):
         self.table = NearFieldTable(self.geometry.rays, self.params, sigma_t, kappa,
                                     self.geometry.fmod_hz)
         self._set(*self.table.lookup(None))
+        self.last_R = self._R
         self._k0 = np.float32(state.k0)
 
     def _remove(self, cross: Frame) -> Removal:
@@ -218,6 +225,7 @@ class _NearFieldDescatterer(Descatterer):
         keep = self._ur, self._ui, self._R, self._p, self._psi
         try:
             self._set(*self.table.lookup(r_end))
+            self.last_R = self._R
             return self.descatter(cross, confidence=confidence)
         finally:
             self._ur, self._ui, self._R, self._p, self._psi = keep
@@ -291,6 +299,18 @@ class MultiFrequencyDescatterer:
             L = correct(L, res.phase, d.state)
         return L / mpr
 
+    def common_offset(self, crosses: Dict[float, Frame]) -> Dict[float, Frame]:
+        """The cross frames with their offsets replaced by the mean offset of the set.
+
+        The offset is the light's (target, backscatter, ambient removed), the same at every
+        modulation frequency (the source's mean power does not depend on it); the mean of F
+        frames has 1/F of one frame's noise. Eq. (16) divides the offset's noise by
+        ``R - cos(psi - phi_T)``, 0.1-0.3 in smoke (R near 1: the backscatter is
+        concentrated near the camera), so the offset's noise dominates A's there."""
+        s = np.mean(np.stack([crosses[f].s for f in self.freqs]), axis=0, dtype=np.float32)
+        return {f: Frame(re=c.re, im=c.im, s=s, saturated=c.saturated)
+                for f, c in crosses.items()}
+
     def _unwrap(self, results: Dict[float, DescatterResult], crosses: Dict[float, Frame]):
         phase = np.stack([self.target_phase(f, results[f]) for f in self.freqs])
         sd = np.stack([self.phase_sd(results[f], crosses[f]) for f in self.freqs])
@@ -306,16 +326,75 @@ class MultiFrequencyDescatterer:
         missing = [f for f in self.freqs if f not in crosses]
         if missing:
             raise ValueError(f"no cross frame at {', '.join(f'{f / 1e6:g} MHz' for f in missing)}")
+        if remove and self.nearfield and self.descatterers[self.ref].active:
+            crosses = self.common_offset(crosses)
         res = {f: self.descatterers[f].descatter(crosses[f], remove=remove,
                                                  confidence=confidence and f == self.ref)
                for f in self.freqs}
         uw = self._unwrap(res, crosses)
+        first = None
+        if remove and self.nearfield and self.descatterers[self.ref].active:
+            first = self.detection_chi2(res, crosses)
         if remove and self.truncate and self.descatterers[self.ref].active:
             res = {f: self.descatterers[f].descatter_ending(
                 crosses[f], uw.path / self.geometries[f].mpr,
                 confidence=confidence and f == self.ref) for f in self.freqs}
             uw = self._unwrap(res, crosses)
-        return self._result(res, uw, confidence)
+        out = self._result(res, uw, confidence)
+        if first is not None:
+            self._detect(out, crosses, first)
+        return out
+
+    def detection_chi2(self, res: Dict[float, DescatterResult], crosses: Dict[float, Frame]):
+        """Per pixel, how far the descattered target phasors of the set are from zero in
+        units of their noise, sum over the frequencies of
+
+            b^2 / var_c + a^2 / (var_c + var_A + (eta A)^2)
+
+        with ``a``, ``b`` the parts of z_T along and across the backscatter's phase psi:
+        an error of A moves z_T along psi only, and a residual of the backscatter there has
+        psi's phase at every frequency, so it unwraps consistently to a path near the
+        camera (a phantom) and its phases alone do not tell it from a target. ``var_A =
+        (2 var_c + k0^2 var_s) / (R^2 - 1)``: the spread of eq. (16)'s root where the target
+        is weak (the root moves by ``sd / sqrt(R^2 - 1)`` for a phasor error ``sd`` across
+        psi), ``var_s`` the offset's variance (:func:`.sigma.offset_variance` of the mean of
+        the set's F frames)."""
+        eta = np.float32(self.settings.unwrap_backscatter_error)
+        F = len(self.freqs)
+        total = np.zeros(self.geometries[self.ref].shape, np.float32)
+        for f in self.freqs:
+            r, c, d = res[f], crosses[f], self.descatterers[f]
+            var_c = component_variance(c.s, self.settings)
+            var_s = offset_variance(c.s, self.settings) / np.float32(F)
+            R = d.last_R
+            var_A = (2 * var_c + np.float32(d._k0) ** 2 * var_s) / np.maximum(
+                R * R - 1, np.float32(1e-4))
+            rel = r.phase - r.backscatter_phase
+            a = r.amplitude * np.cos(rel)
+            b = r.amplitude * np.sin(rel)
+            total += b * b / var_c + a * a / (var_c + var_A + np.square(eta * r.backscatter_amplitude))
+        return total
+
+    def _detect(self, out: MultiFrequencyResult, crosses: Dict[float, Frame],
+                first: np.ndarray) -> None:
+        """Pixels whose target is not detected above the noise of the backscatter's removal
+        (:meth:`detection_chi2` below the 99.9 % point of chi2 with 2F degrees of freedom),
+        in the last pass or in the first, get no depth, flag LOW_AMPLITUDE.
+
+        The first pass (integrals to infinity) counts because the truncated pass has a
+        phantom fixed point: a path unwrapped near the camera by noise ends the integrals
+        there, the backscatter beyond it is left in z_T, and that residual lies near the
+        camera at every frequency, so it unwraps to the same path and is 'detected' (20 DN
+        in 4 m visibility). A real surface is already there in the first pass: its direct
+        return, less the tail of backscatter beyond it that the first pass removes too."""
+        chi2 = self.detection_chi2(out.per_frequency, crosses)
+        thr = np.float32(_chi2_999(2 * len(self.freqs)))
+        weak = ~((chi2 >= thr) & (first >= thr))
+        out.flags |= weak.view(np.uint8) * np.uint8(LOW_AMPLITUDE)
+        out.depth[weak] = np.nan
+        if out.confidence is not None:
+            out.confidence[weak] = 0
+        out.detection_chi2 = chi2
 
     def _result(self, res, uw: UnwrapResult, confidence: bool) -> MultiFrequencyResult:
         g = self.geometries[self.ref]
