@@ -75,10 +75,15 @@ class MultiFrequencyResult:
         return float(np.count_nonzero(self.ambiguous)) / self.ambiguous.size
 
 
-def _chi2_999(dof: int) -> float:
-    """The 99.9 % point of chi2 with ``dof`` degrees of freedom."""
+#: false-alarm probability of the near-field detection test (:meth:`MultiFrequencyDescatterer.
+#: detection_chi2`): a pixel of pure backscatter passes it with this probability in each pass
+DETECTION_FALSE_ALARM = 1e-5
+
+
+def _chi2_isf(p: float, dof: int) -> float:
+    """The point of chi2 with ``dof`` degrees of freedom exceeded with probability ``p``."""
     from scipy.stats import chi2
-    return float(chi2.ppf(0.999, dof))
+    return float(chi2.isf(p, dof))
 
 
 class _EndingDescatterer(Descatterer):
@@ -378,7 +383,8 @@ class MultiFrequencyDescatterer:
     def _detect(self, out: MultiFrequencyResult, crosses: Dict[float, Frame],
                 first: np.ndarray) -> None:
         """Pixels whose target is not detected above the noise of the backscatter's removal
-        (:meth:`detection_chi2` below the 99.9 % point of chi2 with 2F degrees of freedom),
+        (:meth:`detection_chi2` below the point of chi2 with 2F degrees of freedom exceeded with
+        probability :data:`DETECTION_FALSE_ALARM`),
         in the last pass or in the first, get no depth, flag LOW_AMPLITUDE.
 
         The first pass (integrals to infinity) counts because the truncated pass has a
@@ -388,7 +394,7 @@ class MultiFrequencyDescatterer:
         in 4 m visibility). A real surface is already there in the first pass: its direct
         return, less the tail of backscatter beyond it that the first pass removes too."""
         chi2 = self.detection_chi2(out.per_frequency, crosses)
-        thr = np.float32(_chi2_999(2 * len(self.freqs)))
+        thr = np.float32(_chi2_isf(DETECTION_FALSE_ALARM, 2 * len(self.freqs)))
         weak = ~((chi2 >= thr) & (first >= thr))
         out.flags |= weak.view(np.uint8) * np.uint8(LOW_AMPLITUDE)
         out.depth[weak] = np.nan
