@@ -17,7 +17,11 @@ the pixels that see an object; the benchmark's own corridor: every lit surface p
 - ``coverage``: the share of those that get a depth;
 - ``gross``: the share of published pixels more than 0.5 m off (wrong wraps, backscatter
   read as a surface);
-- ``rmse``: over the pixels that both methods get within 0.5 m, for each method.
+- ``rmse``: over the pixels that both methods get within 0.5 m, for each method;
+  ``own rmse`` over the pixels the method itself gets within 0.5 m.
+
+The calibration has the near-field constants (``NearField()``, docs/RANGE.md) unless
+``--closed-forms``.
 
 Then the set's unambiguous range, with ``--wrap-table`` the wrong-wrap and ambiguous shares
 of candidate sets against the amplitude SNR (synthetic phasors, the unwrapping of
@@ -57,6 +61,7 @@ def settings(args, freqs):
     from politof_node.config import Settings
     return Settings(max_depth_m=MAX_DEPTH_M, frequencies_hz=list(freqs),
                     unwrap_backscatter_error=args.eta, dop_origin=args.dop_origin,
+                    nearfield_backscatter_error=args.nearfield_eta,
                     min_amplitude_dn=args.min_amplitude)
 
 
@@ -134,7 +139,7 @@ def run_visibility(V, args, freqs):
     print(f"\nV = {V:g} m" if V else "\nclear air", f"(sigma_t {3.912 / V if V else 0:.3f} /m)",
           flush=True)
     print(f"{'bin [m]':>10} {'pixels':>7} {'visible':>8} | {'method':>8} {'publ.':>6} "
-          f"{'cover':>6} {'gross':>7} {'rmse cm':>8}")
+          f"{'cover':>6} {'gross':>7} {'rmse cm':>8} {'own rmse':>8}")
     rows = []
     for lo, hi in BINS + ((1.87, np.inf),):
         b = objects & (gt >= lo) & (gt < hi)
@@ -150,9 +155,12 @@ def run_visibility(V, args, freqs):
             rmse = (100 * np.sqrt(np.mean((o.depth[sel] - gt[sel]) ** 2)) if sel.any()
                     else float("nan"))
             gshare = np.count_nonzero(gross) / max(np.count_nonzero(pub), 1)
+            own = b & right[m]
+            own_rmse = (100 * np.sqrt(np.mean((o.depth[own] - gt[own]) ** 2)) if own.any()
+                        else float("nan"))
             print(f"{name:>10} {np.count_nonzero(b):7d} {np.count_nonzero(b & vis):8d} | "
                   f"{m:>8} {np.count_nonzero(pub):6d} {100 * cover:5.1f}% "
-                  f"{100 * gshare:6.2f}% {rmse:8.2f}")
+                  f"{100 * gshare:6.2f}% {rmse:8.2f} {own_rmse:8.2f}")
             rows.append((V, name, m, cover, gshare, rmse))
     amb = float(np.mean(outs["range"].images["ambiguous"]))
     st_ = outs["range"].state
@@ -230,6 +238,8 @@ def main(argv=None) -> int:
     ap.add_argument("--freqs", default="80e6,60e6,50e6")
     ap.add_argument("--eta", type=float, default=None,
                     help="unwrap_backscatter_error (default: the settings' default)")
+    ap.add_argument("--nearfield-eta", type=float, default=None,
+                    help="nearfield_backscatter_error (default: the settings' default)")
     ap.add_argument("--fog-start", type=float, default=WINDOW_M,
                     help="the calibration's fog start plane [m] (default: the window)")
     ap.add_argument("--closed-forms", action="store_true",
@@ -246,9 +256,13 @@ def main(argv=None) -> int:
     from politof_node.config import Settings
     if args.eta is None:
         args.eta = Settings().unwrap_backscatter_error
+    if args.nearfield_eta is None:
+        args.nearfield_eta = Settings().nearfield_backscatter_error
     freqs = [float(x) for x in args.freqs.split(",")]
     print(f"frequency set {', '.join(f'{f / 1e6:g}' for f in freqs)} MHz: unambiguous range "
-          f"{unambiguous_range_of_set_m(freqs):.2f} m; unwrap_backscatter_error {args.eta:g}")
+          f"{unambiguous_range_of_set_m(freqs):.2f} m; unwrap_backscatter_error {args.eta:g}, "
+          f"nearfield_backscatter_error {args.nearfield_eta:g}"
+          f"{' (closed forms)' if args.closed_forms else ' (near-field model)'}")
     for V in (float(x) for x in args.visibilities.split(",")):
         run_visibility(V, args, freqs)
     if args.wrap_table:

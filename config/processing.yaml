@@ -19,3 +19,4 @@ frequencies_hz: [80.0e+6, 60.0e+6, 50.0e+6]  # the set of one depth frame: 15 m 
 unwrap_min_margin: 13.8  # chi2 of the runner-up minus the best's, at least (2 ln 1000): else ambiguous
 unwrap_max_chi2: 13.8    # chi2 of the best wrap hypothesis, at most (99.9 % point, 2 dof): else ambiguous
 unwrap_backscatter_error: 1.0  # share of the removed backscatter amplitude counted as phase noise
+nearfield_backscatter_error: 0.01  # the same with the near-field model of an open scene (calibration nearfield, fog_end null)

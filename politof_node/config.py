@@ -335,6 +335,9 @@ class Settings:
     unwrap_min_margin: float = 13.8
     unwrap_max_chi2: float = 13.8
     unwrap_backscatter_error: float = 1.0
+    #: the same share with the near-field model of an open scene (calibration ``nearfield``,
+    #: ``fog_end`` null): what that model leaves of the backscatter (docs/RANGE.md)
+    nearfield_backscatter_error: float = 0.01
 
     def __post_init__(self):
         if self.phase_model not in ("exact", "mean"):
@@ -365,7 +368,8 @@ class Settings:
         if not isinstance(self.baselines, dict):
             raise ConfigError(f"baselines: expected a mapping of options, got {self.baselines!r}")
         self._check_frequencies()
-        for name in ("unwrap_min_margin", "unwrap_max_chi2", "unwrap_backscatter_error"):
+        for name in ("unwrap_min_margin", "unwrap_max_chi2", "unwrap_backscatter_error",
+                     "nearfield_backscatter_error"):
             setattr(self, name, _number(name, getattr(self, name)))
             if getattr(self, name) < 0:
                 raise ConfigError(f"{name}: must be >= 0, got {getattr(self, name)}")

@@ -264,6 +264,9 @@ class MultiFrequencyDescatterer:
         #: null); else the closed forms with a table over (phi0, phi_end)
         self.nearfield = calib.nearfield is not None and calib.fog_end is None
         kind = _NearFieldDescatterer if self.nearfield else _EndingDescatterer
+        #: the share of A counted as phase noise (module docstring)
+        self.eta = (settings.nearfield_backscatter_error if self.nearfield
+                    else settings.unwrap_backscatter_error)
         self.descatterers = {f: kind(self.geometries[f], calib.at_frequency(f), settings)
                              for f in self.freqs}
         self.state: Optional[ScatteringState] = None
@@ -283,7 +286,7 @@ class MultiFrequencyDescatterer:
 
     def phase_sd(self, res: DescatterResult, cross: Frame):
         """Standard deviation [rad] of a descattered target phase (module docstring)."""
-        eta = np.float32(self.settings.unwrap_backscatter_error)
+        eta = np.float32(self.eta)
         var = component_variance(cross.s, self.settings)
         var = var + np.square(eta * res.backscatter_amplitude)
         with np.errstate(divide="ignore", invalid="ignore"):
@@ -364,7 +367,7 @@ class MultiFrequencyDescatterer:
         is weak (the root moves by ``sd / sqrt(R^2 - 1)`` for a phasor error ``sd`` across
         psi), ``var_s`` the offset's variance (:func:`.sigma.offset_variance` of the mean of
         the set's F frames)."""
-        eta = np.float32(self.settings.unwrap_backscatter_error)
+        eta = np.float32(self.eta)
         F = len(self.freqs)
         total = np.zeros(self.geometries[self.ref].shape, np.float32)
         for f in self.freqs:
