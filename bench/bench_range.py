@@ -167,7 +167,9 @@ def run_visibility(V, args, freqs):
     alpha = cal.alpha
     print(f"  range: ambiguous {100 * amb:.1f} % of pixels; fog test "
           f"{'fog' if st_.fog_present else 'no fog'} (earliness {st_.earliness:.3f}); state "
-          f"sigma_t {alpha * st_.sigma_per_m:.3f} /m (true {3.912 / V if V else 0:.3f})")
+          f"sigma_t {alpha * st_.sigma_per_m:.3f} /m (true {3.912 / V if V else 0:.3f})"
+          + (f"; model check: block spread {st_.model_check['block_spread']:.3f}, frequency "
+             f"spread {st_.model_check['frequency_spread']:.4f}" if st_.model_check else ""))
     return rows
 
 

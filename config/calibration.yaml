@@ -22,3 +22,4 @@ phase_by_fmod: {}        # per frequency of a set, by MHz: {phase_offset_rad, wi
 k0_in_fog: null          # contrast of target light in fog, robust estimator's eq. (16) (null: k0; the fast simulator keeps k0)
 forward_delay_coeffs_m: []  # robust estimator's forward-scatter path bias [m] = sum c_k tau^k, c_1..c_n (empty: no correction)
 forward_delay_tau_max: 0.0  # optical depth tau beyond which that bias is held at its value there
+nearfield: null          # near-field backscatter model of an open scene (fog_end null), docs/RANGE.md: {emission_cos_power, phase_g, phase_back_fraction, phase_g_back, polarizer_leak}; null: the closed forms

@@ -109,32 +109,60 @@ def estimate_state_robust(parallel: Frame, cross: Frame, geometry: Geometry, cal
     return state_from(*truncated_sigma_map(parallel, cross, g, settings, phase_T))
 
 
+#: the near-field model must explain the polarization difference: the block estimates of
+#: sigma_t spread by at most this share of their median (interquartile range), and the
+#: estimates at the set's frequencies agree within this share (docs/RANGE.md)
+NEARFIELD_MAX_BLOCK_SPREAD = 0.05
+NEARFIELD_MAX_FREQUENCY_SPREAD = 0.01
+
+
 def estimate_state_nearfield(parallel: Frame, cross: Frame, geometry: Geometry,
                              calib: Calibration, settings: Settings,
-                             stamp: Optional[float] = None) -> ScatteringState:
+                             stamp: Optional[float] = None, others=()) -> ScatteringState:
     """The scattering state of an open scene with the near-field model (calibration
     ``nearfield``, :mod:`.nearfield`): the fog-presence test first (without fog the state
     is not valid: descattering gives the cross depth bit for bit), then sigma_t from block
     means of the polarization difference matched to the model's polarized phase
     (:func:`.nearfield.estimate_sigma_t`); ``sigma`` = sigma_t / alpha per metre of path,
-    in radians of this frequency's path phase, as every state."""
+    in radians of this frequency's path phase, as every state.
+
+    ``others``: (parallel, cross, geometry, calibration) of the set's other frequencies that
+    have a parallel frame. The model is **checked** against the data: the block estimates
+    must agree (interquartile range at most :data:`NEARFIELD_MAX_BLOCK_SPREAD` of the
+    median) and so must the estimates at every frequency (within
+    :data:`NEARFIELD_MAX_FREQUENCY_SPREAD`): near-field constants that do not describe the
+    rig (a phase function, an emission profile off by a little) give a sigma that depends on
+    where in the image and at which frequency it is measured. Then sigma is NaN with
+    ``fog_present`` True: the multi-frequency descatterer publishes no depth rather than the
+    phantoms a wrong model leaves (docs/RANGE.md, the sensitivity table)."""
     g = geometry
     present, earl, se, n = fog_presence(parallel, cross, g, settings, RobustSettings())
     dr = parallel.re - cross.re
     di = parallel.im - cross.im
     amp = np.hypot(dr, di)
-    sigma, frac, blocks = float("nan"), 0.0, None
+    sigma, frac, spread, fspread = float("nan"), 0.0, float("nan"), float("nan")
     if present:
-        usable = ~parallel.saturated & ~cross.saturated
-        params = NearFieldParams.from_calibration(calib, g.b)
-        sigma_t, blocks = estimate_sigma_t(dr, di, usable, g.rays, params, calib.alpha,
-                                           g.fmod_hz)
-        sigma = sigma_t / calib.alpha * g.mpr
-        frac = float(np.mean(np.isfinite(blocks)))
-    return ScatteringState(sigma=sigma, sigma_i=calib.alpha * sigma, alpha=calib.alpha,
-                           k0=calib.k0, valid_fraction=frac,
-                           backscatter_energy=_energy(amp, parallel, cross),
-                           fmod_hz=g.fmod_hz, phase_model=settings.phase_model,
-                           dop_origin=settings.dop_origin, stamp=stamp, sigma_map=None,
-                           fog_present=present, earliness=earl, earliness_se=se,
-                           test_pixels=n)
+        def sigma_t_at(par, cr, geo, cal):
+            usable = ~par.saturated & ~cr.saturated
+            params = NearFieldParams.from_calibration(cal, geo.b)
+            return estimate_sigma_t(par.re - cr.re, par.im - cr.im, usable, geo.rays, params,
+                                    cal.alpha, geo.fmod_hz)
+        sigma_t, blocks = sigma_t_at(parallel, cross, g, calib)
+        ok = np.isfinite(blocks)
+        frac = float(np.mean(ok))
+        if np.any(ok):
+            q1, q3 = np.percentile(blocks[ok], [25, 75])
+            spread = float((q3 - q1) / sigma_t)
+        at = [sigma_t] + [sigma_t_at(*o)[0] for o in others]
+        fspread = float((max(at) - min(at)) / sigma_t) if len(at) > 1 else 0.0
+        if spread <= NEARFIELD_MAX_BLOCK_SPREAD and fspread <= NEARFIELD_MAX_FREQUENCY_SPREAD:
+            sigma = sigma_t / calib.alpha * g.mpr
+    state = ScatteringState(sigma=sigma, sigma_i=calib.alpha * sigma, alpha=calib.alpha,
+                            k0=calib.k0, valid_fraction=frac,
+                            backscatter_energy=_energy(amp, parallel, cross),
+                            fmod_hz=g.fmod_hz, phase_model=settings.phase_model,
+                            dop_origin=settings.dop_origin, stamp=stamp, sigma_map=None,
+                            fog_present=present, earliness=earl, earliness_se=se,
+                            test_pixels=n,
+                            model_check=dict(block_spread=spread, frequency_spread=fspread))
+    return state

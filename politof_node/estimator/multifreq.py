@@ -37,7 +37,7 @@ from ..config import Calibration, Settings
 from ..geometry import Geometry, range_from_path_m
 from ..phasor import Frame
 from .descatter import DescatterResult, Descatterer, Removal
-from .flags import INVALID, LOW_AMPLITUDE, PHASE_RANGE
+from .flags import INVALID, LOW_AMPLITUDE, NO_MODEL, PHASE_RANGE
 from .model import unpolarized_backscatter
 from .nearfield import NearFieldParams, NearFieldTable
 from .sigma import component_variance, offset_variance
@@ -307,6 +307,21 @@ class MultiFrequencyDescatterer:
             L = correct(L, res.phase, d.state)
         return L / mpr
 
+    def _nothing(self, crosses: Dict[float, Frame], confidence: bool) -> MultiFrequencyResult:
+        """No depth anywhere (flag NO_MODEL and LOW_AMPLITUDE): there is fog, but the
+        near-field model does not explain it (``estimate_state_nearfield``), so what the
+        cross frames hold is backscatter as far as anyone can tell."""
+        res = {f: self.descatterers[f].descatter(crosses[f], remove=False,
+                                                 confidence=confidence and f == self.ref)
+               for f in self.freqs}
+        uw = self._unwrap(res, crosses)
+        out = self._result(res, uw, confidence)
+        out.flags |= np.uint8(NO_MODEL | LOW_AMPLITUDE)
+        out.depth[:] = np.nan
+        if out.confidence is not None:
+            out.confidence[:] = 0
+        return out
+
     def common_offset(self, crosses: Dict[float, Frame]) -> Dict[float, Frame]:
         """The cross frames with their offsets replaced by the mean offset of the set.
 
@@ -334,6 +349,9 @@ class MultiFrequencyDescatterer:
         missing = [f for f in self.freqs if f not in crosses]
         if missing:
             raise ValueError(f"no cross frame at {', '.join(f'{f / 1e6:g} MHz' for f in missing)}")
+        if remove and self.nearfield and self.state is not None and self.state.fog_present \
+                and not self.state.valid:
+            return self._nothing(crosses, confidence)
         if remove and self.nearfield and self.descatterers[self.ref].active:
             crosses = self.common_offset(crosses)
         res = {f: self.descatterers[f].descatter(crosses[f], remove=remove,

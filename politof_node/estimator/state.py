@@ -28,7 +28,7 @@ class ScatteringState:
     ``fog_present`` the fog-presence test's verdict (True when no test was run; False: the
     state is not valid and descattering leaves the cross phasor as it is), ``earliness`` and
     ``earliness_se`` the test statistic and its standard error, ``test_pixels`` the pixels
-    in the test.
+    in the test; ``model_check`` the near-field model's check (None without one).
     """
 
     sigma: float
@@ -47,6 +47,9 @@ class ScatteringState:
     earliness: float = float("nan")
     earliness_se: float = float("nan")
     test_pixels: int = 0
+    #: the near-field model's check against the data (``estimate_state_nearfield``: block
+    #: and frequency spreads of sigma_t), None for the closed forms; not in :meth:`scalars`
+    model_check: Optional[dict] = field(default=None, repr=False)
 
     @property
     def valid(self) -> bool:

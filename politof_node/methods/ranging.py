@@ -72,8 +72,11 @@ class MultiFrequencyMethod(Method):
         p = pairs[f]
         calib = ctx.calib.at_frequency(f)
         if calib.nearfield is not None and calib.fog_end is None:
+            geos = self._geometries(ctx, with_par)
+            others = [(pairs[h].parallel, pairs[h].cross, geos[h], ctx.calib.at_frequency(h))
+                      for h in with_par[1:]]
             return estimate_state_nearfield(p.parallel, p.cross, g, calib, ctx.settings,
-                                            stamp=ctx.stamp)
+                                            stamp=ctx.stamp, others=others)
         # the fog-presence test: without fog the state is not valid and every frequency's
         # cross phasor is kept, so the depth is cross-mf's bit for bit
         return estimate_state(p.parallel, p.cross, g, calib, ctx.settings, stamp=ctx.stamp,
