@@ -133,3 +133,20 @@ def test_dense_smoke_publishes_no_phantoms():
     (80-100 DN against a direct return of hundredths of a DN) must not become a depth."""
     n_vis, cover, gross, pub = _figures("vis4")
     assert n_vis == 0 and gross == 0
+
+
+def test_a_near_field_model_that_does_not_fit_publishes_nothing():
+    """Constants off by a little (the emission profile cos^2.5 instead of the rig's cos^3)
+    give a sigma that depends on the frequency it is measured at: the state is refused and
+    the method publishes no depth, not cross-mf's and not the wrong model's phantoms."""
+    world = range_world("road", "vis8", (80, 60), 0)
+    cap = world.capture(fmod_hz=SET)
+    st = Settings(max_depth_m=14, frequencies_hz=SET, min_amplitude_dn=2)
+    good = get_method("range")(make_context(cap, open_calibration(world), st))
+    assert good.state.valid and good.state.model_check["frequency_spread"] < 0.005
+    cal = open_calibration(world)
+    cal.nearfield = NearField(emission_cos_power=2.5)
+    out = get_method("range")(make_context(cap, cal, st))
+    assert out.state.fog_present and not out.state.valid
+    assert out.state.model_check["frequency_spread"] > 0.01
+    assert not np.any(np.isfinite(out.depth))
