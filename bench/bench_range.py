@@ -96,14 +96,16 @@ def visible_mask(world, cap, f_hz: float):
     return np.isfinite(cap.depth_gt) & (direct > 3 * tap_sd)
 
 
-def calibration(world, freqs, fog_start_m: float = WINDOW_M, nearfield: bool = True):
+def calibration(world, freqs, fog_start_m: float = WINDOW_M, nearfield: bool = True,
+                changes=None):
     """The open scene's calibration: the window's fog start, ``fog_end`` null, k0 per
     frequency, and with ``nearfield`` the near-field constants (``NearField()``'s defaults:
-    the emission exponent and polarizer leak of the rig, the phase function of water fog)."""
+    the emission exponent and polarizer leak of the rig, the phase function of water fog),
+    ``changes`` {name: value} of them (the estimator's only: the simulator is unchanged)."""
     from politof_node.config import Calibration, FogStart, NearField
     return Calibration(fog_start=FogStart("plane", fog_start_m), fog_end=None,
                        k0_by_fmod={int(round(f / 1e6)): world.sensor.k0(f) for f in freqs},
-                       nearfield=NearField() if nearfield else None)
+                       nearfield=NearField(**(changes or {})) if nearfield else None)
 
 
 def scene_world(args, V: float):
@@ -122,7 +124,7 @@ def run_visibility(V, args, freqs):
     from politof_node.methods import get_method, make_context
     world, has_truth = scene_world(args, V)
     cap = world.capture(fmod_hz=freqs)
-    cal = calibration(world, freqs, args.fog_start, not args.closed_forms)
+    cal = calibration(world, freqs, args.fog_start, not args.closed_forms, args.nearfield_set)
     st = settings(args, freqs)
     ctx = make_context(cap, cal, st)
     gt = cap.depth_gt
@@ -168,8 +170,8 @@ def run_visibility(V, args, freqs):
     print(f"  range: ambiguous {100 * amb:.1f} % of pixels; fog test "
           f"{'fog' if st_.fog_present else 'no fog'} (earliness {st_.earliness:.3f}); state "
           f"sigma_t {alpha * st_.sigma_per_m:.3f} /m (true {3.912 / V if V else 0:.3f})"
-          + (f"; model check: block spread {st_.model_check['block_spread']:.3f}, frequency "
-             f"spread {st_.model_check['frequency_spread']:.4f}" if st_.model_check else ""))
+          + (f"; model check: block spread {st_.model_check['block_spread']:.3f}, frequencies "
+             f"|z| {st_.model_check['frequency_z']:.1f}" if st_.model_check else ""))
     return rows
 
 
@@ -207,7 +209,7 @@ def timing(args, freqs):
     W, H = args.timing_size
     world = corridor_world(W, H, 8.0, args.seed)
     cap = world.capture(fmod_hz=freqs)
-    cal = calibration(world, freqs, args.fog_start, not args.closed_forms)
+    cal = calibration(world, freqs, args.fog_start, not args.closed_forms, args.nearfield_set)
     st = settings(args, freqs)
     ctx = make_context(cap, cal, st)
     m = get_method("range")
@@ -244,6 +246,9 @@ def main(argv=None) -> int:
                     help="nearfield_backscatter_error (default: the settings' default)")
     ap.add_argument("--fog-start", type=float, default=WINDOW_M,
                     help="the calibration's fog start plane [m] (default: the window)")
+    ap.add_argument("--nearfield-set", action="append", default=[], metavar="NAME=VALUE",
+                    help="change a near-field constant of the estimator's calibration (the "
+                         "simulator keeps its own), e.g. phase_g_back=0.6; repeatable")
     ap.add_argument("--closed-forms", action="store_true",
                     help="the calibration without near-field constants: the closed forms")
     ap.add_argument("--dop-origin", default="fog_start", choices=("fog_start", "camera"))
@@ -260,6 +265,7 @@ def main(argv=None) -> int:
         args.eta = Settings().unwrap_backscatter_error
     if args.nearfield_eta is None:
         args.nearfield_eta = Settings().nearfield_backscatter_error
+    args.nearfield_set = {k: float(v) for k, v in (x.split("=", 1) for x in args.nearfield_set)}
     freqs = [float(x) for x in args.freqs.split(",")]
     print(f"frequency set {', '.join(f'{f / 1e6:g}' for f in freqs)} MHz: unambiguous range "
           f"{unambiguous_range_of_set_m(freqs):.2f} m; unwrap_backscatter_error {args.eta:g}, "

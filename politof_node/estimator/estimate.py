@@ -110,10 +110,12 @@ def estimate_state_robust(parallel: Frame, cross: Frame, geometry: Geometry, cal
 
 
 #: the near-field model must explain the polarization difference: the block estimates of
-#: sigma_t spread by at most this share of their median (interquartile range), and the
-#: estimates at the set's frequencies agree within this share (docs/RANGE.md)
+#: sigma_t spread by at most this share of their median (interquartile range), and, block by
+#: block, the estimates at each other frequency of the set agree with the state's: the median
+#: of the paired relative differences within this many of its standard errors (from their
+#: own scatter, 0.93 IQR / sqrt(blocks)) (docs/RANGE.md)
 NEARFIELD_MAX_BLOCK_SPREAD = 0.05
-NEARFIELD_MAX_FREQUENCY_SPREAD = 0.01
+NEARFIELD_MAX_FREQUENCY_Z = 3.5
 
 
 def estimate_state_nearfield(parallel: Frame, cross: Frame, geometry: Geometry,
@@ -129,8 +131,9 @@ def estimate_state_nearfield(parallel: Frame, cross: Frame, geometry: Geometry,
     ``others``: (parallel, cross, geometry, calibration) of the set's other frequencies that
     have a parallel frame. The model is **checked** against the data: the block estimates
     must agree (interquartile range at most :data:`NEARFIELD_MAX_BLOCK_SPREAD` of the
-    median) and so must the estimates at every frequency (within
-    :data:`NEARFIELD_MAX_FREQUENCY_SPREAD`): near-field constants that do not describe the
+    median) and so must, block by block, the estimates at every other frequency (the median
+    of the paired differences within :data:`NEARFIELD_MAX_FREQUENCY_Z` of its standard
+    errors, from their scatter): near-field constants that do not describe the
     rig (a phase function, an emission profile off by a little) give a sigma that depends on
     where in the image and at which frequency it is measured. Then sigma is NaN with
     ``fog_present`` True: the multi-frequency descatterer publishes no depth rather than the
@@ -153,9 +156,18 @@ def estimate_state_nearfield(parallel: Frame, cross: Frame, geometry: Geometry,
         if np.any(ok):
             q1, q3 = np.percentile(blocks[ok], [25, 75])
             spread = float((q3 - q1) / sigma_t)
-        at = [sigma_t] + [sigma_t_at(*o)[0] for o in others]
-        fspread = float((max(at) - min(at)) / sigma_t) if len(at) > 1 else 0.0
-        if spread <= NEARFIELD_MAX_BLOCK_SPREAD and fspread <= NEARFIELD_MAX_FREQUENCY_SPREAD:
+        fz = 0.0
+        for o in others:
+            d = (sigma_t_at(*o)[1] - blocks) / sigma_t
+            d = d[np.isfinite(d)]
+            if d.size < 8:
+                fz = float("inf")
+                continue
+            q1, q3 = np.percentile(d, [25, 75])
+            se = 0.93 * (q3 - q1) / np.sqrt(d.size)
+            fz = max(fz, abs(float(np.median(d))) / max(se, 1e-12))
+        fspread = fz
+        if spread <= NEARFIELD_MAX_BLOCK_SPREAD and fz <= NEARFIELD_MAX_FREQUENCY_Z:
             sigma = sigma_t / calib.alpha * g.mpr
     state = ScatteringState(sigma=sigma, sigma_i=calib.alpha * sigma, alpha=calib.alpha,
                             k0=calib.k0, valid_fraction=frac,
@@ -164,5 +176,5 @@ def estimate_state_nearfield(parallel: Frame, cross: Frame, geometry: Geometry,
                             dop_origin=settings.dop_origin, stamp=stamp, sigma_map=None,
                             fog_present=present, earliness=earl, earliness_se=se,
                             test_pixels=n,
-                            model_check=dict(block_spread=spread, frequency_spread=fspread))
+                            model_check=dict(block_spread=spread, frequency_z=fspread))
     return state
