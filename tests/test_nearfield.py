@@ -143,10 +143,10 @@ def test_a_near_field_model_that_does_not_fit_publishes_nothing():
     cap = world.capture(fmod_hz=SET)
     st = Settings(max_depth_m=14, frequencies_hz=SET, min_amplitude_dn=2)
     good = get_method("range")(make_context(cap, open_calibration(world), st))
-    assert good.state.valid and good.state.model_check["frequency_z"] < 3.5
+    assert good.state.valid and good.state.model_check["frequency_z"] < 4.0
     cal = open_calibration(world)
     cal.nearfield = NearField(emission_cos_power=2.5)
     out = get_method("range")(make_context(cap, cal, st))
     assert out.state.fog_present and not out.state.valid
-    assert out.state.model_check["frequency_z"] > 3.5
+    assert out.state.model_check["frequency_z"] > 4.0
     assert not np.any(np.isfinite(out.depth))

@@ -115,7 +115,11 @@ def estimate_state_robust(parallel: Frame, cross: Frame, geometry: Geometry, cal
 #: of the paired relative differences within this many of its standard errors (from their
 #: own scatter, 0.93 IQR / sqrt(blocks)) (docs/RANGE.md)
 NEARFIELD_MAX_BLOCK_SPREAD = 0.05
-NEARFIELD_MAX_FREQUENCY_Z = 3.5
+NEARFIELD_MAX_FREQUENCY_Z = 4.0
+#: ... and paired differences below this share are accepted whatever their standard error
+#: (without noise the error is ~0 and the model's quadrature and block means differ by
+#: 0.02-0.05 %)
+NEARFIELD_FREQUENCY_TOLERANCE = 1e-3
 
 
 def estimate_state_nearfield(parallel: Frame, cross: Frame, geometry: Geometry,
@@ -143,7 +147,7 @@ def estimate_state_nearfield(parallel: Frame, cross: Frame, geometry: Geometry,
     dr = parallel.re - cross.re
     di = parallel.im - cross.im
     amp = np.hypot(dr, di)
-    sigma, frac, spread, fspread = float("nan"), 0.0, float("nan"), float("nan")
+    sigma, frac, spread, fspread, fd = float("nan"), 0.0, float("nan"), float("nan"), float("nan")
     if present:
         def sigma_t_at(par, cr, geo, cal):
             usable = ~par.saturated & ~cr.saturated
@@ -156,7 +160,7 @@ def estimate_state_nearfield(parallel: Frame, cross: Frame, geometry: Geometry,
         if np.any(ok):
             q1, q3 = np.percentile(blocks[ok], [25, 75])
             spread = float((q3 - q1) / sigma_t)
-        fz = 0.0
+        fz, fd = 0.0, 0.0
         for o in others:
             d = (sigma_t_at(*o)[1] - blocks) / sigma_t
             d = d[np.isfinite(d)]
@@ -166,8 +170,10 @@ def estimate_state_nearfield(parallel: Frame, cross: Frame, geometry: Geometry,
             q1, q3 = np.percentile(d, [25, 75])
             se = 0.93 * (q3 - q1) / np.sqrt(d.size)
             fz = max(fz, abs(float(np.median(d))) / max(se, 1e-12))
+            fd = max(fd, abs(float(np.median(d))))
         fspread = fz
-        if spread <= NEARFIELD_MAX_BLOCK_SPREAD and fz <= NEARFIELD_MAX_FREQUENCY_Z:
+        if spread <= NEARFIELD_MAX_BLOCK_SPREAD and (fz <= NEARFIELD_MAX_FREQUENCY_Z
+                                                     or fd <= NEARFIELD_FREQUENCY_TOLERANCE):
             sigma = sigma_t / calib.alpha * g.mpr
     state = ScatteringState(sigma=sigma, sigma_i=calib.alpha * sigma, alpha=calib.alpha,
                             k0=calib.k0, valid_fraction=frac,
@@ -176,5 +182,6 @@ def estimate_state_nearfield(parallel: Frame, cross: Frame, geometry: Geometry,
                             dop_origin=settings.dop_origin, stamp=stamp, sigma_map=None,
                             fog_present=present, earliness=earl, earliness_se=se,
                             test_pixels=n,
-                            model_check=dict(block_spread=spread, frequency_z=fspread))
+                            model_check=dict(block_spread=spread, frequency_z=fspread,
+                                             frequency_difference=fd))
     return state

@@ -278,7 +278,7 @@ def estimate_sigma_t(dr, di, usable, rays, params: NearFieldParams, alpha: float
     """sigma_t [1/m] from the polarization difference ``z_d = dr + 1j di`` (H, W) of a
     parallel + cross pair: ``z_d`` averaged over ``blocks`` (columns, rows) of the image
     (``usable`` pixels only), each block mean's phase matched to the model's polarized
-    phase at the block's central ray on the grid of decays (the polarized part decays as
+    phase at the block's mean ray on the grid of decays (the polarized part decays as
     sigma_t / alpha per metre of fog path), the median over blocks. Returns (sigma_t, per
     block estimates (rows, columns), NaN where none)."""
     H, W = dr.shape
@@ -291,14 +291,17 @@ def estimate_sigma_t(dr, di, usable, rays, params: NearFieldParams, alpha: float
             sl = (slice(ye[i], ye[i + 1]), slice(xe[j], xe[j + 1]))
             u = usable[sl]
             n = int(np.count_nonzero(u))
+            # the block's mean ray over the pixels summed (not the pixel nearest the
+            # block's centre: half a pixel off it moves sigma by tenths of a percent, which
+            # the frequency check would see)
+            ray = rays[sl][u].mean(axis=0) if n else rays[sl].reshape(-1, 3).mean(axis=0)
+            rs.append(ray / np.linalg.norm(ray))
             if n < min_pixels:
                 keep.append(False)
                 zs.append(0j)
-                rs.append(rays[(ye[i] + ye[i + 1]) // 2, (xe[j] + xe[j + 1]) // 2])
                 continue
             zs.append(complex(np.sum(dr[sl][u], dtype=np.float64),
                               np.sum(di[sl][u], dtype=np.float64)))
-            rs.append(rays[(ye[i] + ye[i + 1]) // 2, (xe[j] + xe[j + 1]) // 2])
             keep.append(True)
     zs = np.asarray(zs)
     rs = np.asarray(rs)
