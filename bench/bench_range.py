@@ -41,6 +41,7 @@ visible pixels between 3 tap sigma and 4 DN.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import sys
 import time
@@ -213,10 +214,18 @@ def timing(args, freqs):
     st = settings(args, freqs)
     ctx = make_context(cap, cal, st)
     m = get_method("range")
+    c0 = time.process_time()
     state = m.estimate(ctx)
+    t_state = time.process_time() - c0
     pairs = frequency_pairs(ctx)
     d = m.descatterer(ctx, state, sorted(pairs))
     crosses = {f: p.cross for f, p in pairs.items()}
+    c0 = time.process_time()
+    m.descatterer(ctx, dataclasses.replace(state), sorted(pairs))    # a new state: set_state
+    t_arm = time.process_time() - c0
+    print(f"timing world ({W}x{H}, V = 8 m): state {'valid' if state.valid else 'NOT valid'}"
+          f" (model check {state.model_check}); estimating it {1e3 * t_state:.0f} ms CPU, "
+          f"arming the descatterers with it {1e3 * t_arm:.0f} ms CPU")
     for conf in (False, True):
         d.descatter(crosses, confidence=conf)                 # warm: kernels, buffers
         ts, cs = [], []

@@ -116,10 +116,12 @@ def estimate_state_robust(parallel: Frame, cross: Frame, geometry: Geometry, cal
 #: own scatter, 0.93 IQR / sqrt(blocks)) (docs/RANGE.md)
 NEARFIELD_MAX_BLOCK_SPREAD = 0.05
 NEARFIELD_MAX_FREQUENCY_Z = 4.0
-#: ... and paired differences below this share are accepted whatever their standard error
-#: (without noise the error is ~0 and the model's quadrature and block means differ by
-#: 0.02-0.05 %)
-NEARFIELD_FREQUENCY_TOLERANCE = 1e-3
+#: ... and paired differences below this share are accepted whatever their standard error:
+#: with the right constants they reach 0.53 % (the benchmark corridor; the polarized
+#: integrals of the estimate run past the walls and boards, whose truncation differs per
+#: frequency), without noise the standard error is ~0; constants off enough to matter give
+#: 0.6-8 % (docs/RANGE.md, the sensitivity table)
+NEARFIELD_FREQUENCY_TOLERANCE = 6e-3
 
 
 def estimate_state_nearfield(parallel: Frame, cross: Frame, geometry: Geometry,
