@@ -24,6 +24,14 @@ and ``eta*A`` a share ``eta`` (``Settings.unwrap_backscatter_error``) of the rem
 backscatter amplitude A: what the model leaves of the backscatter is counted as noise, so a
 pixel whose phases it dominates is found ambiguous instead of unwrapped to the backscatter's
 path.
+
+With the calibration's near-field constants in an open scene (``nearfield`` set, ``fog_end``
+None; docs/RANGE.md "The near field") each frequency's psi and R come from the near-field
+model (:class:`_NearFieldDescatterer`, :mod:`.nearfield`), eq. (16) takes the tap noise out
+of |m|^2 and the set's mean offset (:meth:`MultiFrequencyDescatterer.common_offset`), eta is
+``nearfield_backscatter_error``, and a pixel needs its target detected above the noise of the
+removal in both passes (:meth:`MultiFrequencyDescatterer.detection_chi2`); a state refused
+by the model check (fog present, sigma NaN) gives no depth at all.
 """
 from __future__ import annotations
 
