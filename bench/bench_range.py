@@ -17,7 +17,11 @@ the pixels that see an object; the benchmark's own corridor: every lit surface p
 - ``coverage``: the share of those that get a depth;
 - ``gross``: the share of published pixels more than 0.5 m off (wrong wraps, backscatter
   read as a surface);
-- ``rmse``: over the pixels that both methods get within 0.5 m, for each method.
+- ``rmse``: over the pixels that both methods get within 0.5 m, for each method;
+  ``own rmse`` over the pixels the method itself gets within 0.5 m.
+
+The calibration has the near-field constants (``NearField()``, docs/RANGE.md) unless
+``--closed-forms``.
 
 Then the set's unambiguous range, with ``--wrap-table`` the wrong-wrap and ambiguous shares
 of candidate sets against the amplitude SNR (synthetic phasors, the unwrapping of
@@ -42,6 +46,7 @@ visible pixels between 3 tap sigma and 4 DN.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import sys
 import time
@@ -62,6 +67,7 @@ def settings(args, freqs):
     from politof_node.config import Settings
     return Settings(max_depth_m=MAX_DEPTH_M, frequencies_hz=list(freqs),
                     unwrap_backscatter_error=args.eta, dop_origin=args.dop_origin,
+                    nearfield_backscatter_error=args.nearfield_eta,
                     min_amplitude_dn=args.min_amplitude)
 
 
@@ -96,10 +102,16 @@ def visible_mask(world, cap, f_hz: float):
     return np.isfinite(cap.depth_gt) & (direct > 3 * tap_sd)
 
 
-def calibration(world, freqs, fog_start_m: float = WINDOW_M):
-    from politof_node.config import Calibration, FogStart
+def calibration(world, freqs, fog_start_m: float = WINDOW_M, nearfield: bool = True,
+                changes=None):
+    """The open scene's calibration: the window's fog start, ``fog_end`` null, k0 per
+    frequency, and with ``nearfield`` the near-field constants (``NearField()``'s defaults:
+    the emission exponent and polarizer leak of the rig, the phase function of water fog),
+    ``changes`` {name: value} of them (the estimator's only: the simulator is unchanged)."""
+    from politof_node.config import Calibration, FogStart, NearField
     return Calibration(fog_start=FogStart("plane", fog_start_m), fog_end=None,
-                       k0_by_fmod={int(round(f / 1e6)): world.sensor.k0(f) for f in freqs})
+                       k0_by_fmod={int(round(f / 1e6)): world.sensor.k0(f) for f in freqs},
+                       nearfield=NearField(**(changes or {})) if nearfield else None)
 
 
 def scene_world(args, V: float):
@@ -118,7 +130,7 @@ def run_visibility(V, args, freqs):
     from politof_node.methods import get_method, make_context
     world, has_truth = scene_world(args, V)
     cap = world.capture(fmod_hz=freqs)
-    cal = calibration(world, freqs, args.fog_start)
+    cal = calibration(world, freqs, args.fog_start, not args.closed_forms, args.nearfield_set)
     st = settings(args, freqs)
     ctx = make_context(cap, cal, st)
     gt = cap.depth_gt
@@ -135,7 +147,7 @@ def run_visibility(V, args, freqs):
     print(f"\nV = {V:g} m" if V else "\nclear air", f"(sigma_t {3.912 / V if V else 0:.3f} /m)",
           flush=True)
     print(f"{'bin [m]':>10} {'pixels':>7} {'visible':>8} | {'method':>8} {'publ.':>6} "
-          f"{'cover':>6} {'gross':>7} {'rmse cm':>8}")
+          f"{'cover':>6} {'gross':>7} {'rmse cm':>8} {'own rmse':>8}")
     rows = []
     for lo, hi in BINS + ((1.87, np.inf),):
         b = objects & (gt >= lo) & (gt < hi)
@@ -151,13 +163,21 @@ def run_visibility(V, args, freqs):
             rmse = (100 * np.sqrt(np.mean((o.depth[sel] - gt[sel]) ** 2)) if sel.any()
                     else float("nan"))
             gshare = np.count_nonzero(gross) / max(np.count_nonzero(pub), 1)
+            own = b & right[m]
+            own_rmse = (100 * np.sqrt(np.mean((o.depth[own] - gt[own]) ** 2)) if own.any()
+                        else float("nan"))
             print(f"{name:>10} {np.count_nonzero(b):7d} {np.count_nonzero(b & vis):8d} | "
                   f"{m:>8} {np.count_nonzero(pub):6d} {100 * cover:5.1f}% "
-                  f"{100 * gshare:6.2f}% {rmse:8.2f}")
+                  f"{100 * gshare:6.2f}% {rmse:8.2f} {own_rmse:8.2f}")
             rows.append((V, name, m, cover, gshare, rmse))
     amb = float(np.mean(outs["range"].images["ambiguous"]))
-    print(f"  range: ambiguous {100 * amb:.1f} % of pixels; state sigma "
-          f"{outs['range'].state.sigma_per_m:.3f} /m of path (true {3.912 / V if V else 0:.3f})")
+    st_ = outs["range"].state
+    alpha = cal.alpha
+    print(f"  range: ambiguous {100 * amb:.1f} % of pixels; fog test "
+          f"{'fog' if st_.fog_present else 'no fog'} (earliness {st_.earliness:.3f}); state "
+          f"sigma_t {alpha * st_.sigma_per_m:.3f} /m (true {3.912 / V if V else 0:.3f})"
+          + (f"; model check: block spread {st_.model_check['block_spread']:.3f}, frequencies "
+             f"|z| {st_.model_check['frequency_z']:.1f}" if st_.model_check else ""))
     return rows
 
 
@@ -211,6 +231,10 @@ def stages(d, crosses, repeat):
     if d.truncate and ds[d.ref].active and np.isfinite(uw.path).any():
         for f in d.freqs:
             pe = uw.path / d.geometries[f].mpr
+            if not hasattr(ds[f], "backscatter"):        # the near-field model: one step
+                out[f"pass 2: descatter {f / 1e6:g} MHz"] = _cpu_ms(
+                    lambda: ds[f].descatter_ending(crosses[f], pe, confidence=False), repeat)
+                continue
             out[f"pass 2: backscatter {f / 1e6:g} MHz"] = _cpu_ms(
                 lambda: ds[f].backscatter(pe, phase=f == d.ref), repeat)
             bs = ds[f].backscatter(pe, phase=f == d.ref)
@@ -235,18 +259,25 @@ def timing(args, freqs):
     for V in (float(x) for x in args.timing_visibilities.split(",")):
         world = corridor_world(W, H, V, args.seed)
         cap = world.capture(fmod_hz=freqs)
-        cal = calibration(world, freqs, args.fog_start)
+        cal = calibration(world, freqs, args.fog_start, not args.closed_forms, args.nearfield_set)
         st = settings(args, freqs)
         ctx = make_context(cap, cal, st)
         m = get_method("range")
+        c0 = time.process_time()
         state = m.estimate(ctx)
+        t_state = time.process_time() - c0
         pairs = frequency_pairs(ctx)
         d = m.descatterer(ctx, state, sorted(pairs))
         crosses = {f: p.cross for f, p in pairs.items()}
+        c0 = time.process_time()
+        m.descatterer(ctx, dataclasses.replace(state), sorted(pairs))    # a new state: set_state
+        t_arm = time.process_time() - c0
         res = d.descatter(crosses, confidence=False)
         print(f"\nbench corridor, {'V = %g m' % V if V else 'clear air'} at {W}x{H}: state "
-              f"{'valid' if state.valid else 'not valid'} (sigma {state.sigma_per_m:.3f} /m), "
-              f"depth at {100 * np.isfinite(res.depth).mean():.1f} % of the pixels")
+              f"{'valid' if state.valid else 'not valid'} (sigma {state.sigma_per_m:.3f} /m, "
+              f"model check {state.model_check}), depth at "
+              f"{100 * np.isfinite(res.depth).mean():.1f} % of the pixels; estimating the state "
+              f"{1e3 * t_state:.0f} ms CPU, arming the descatterers with it {1e3 * t_arm:.0f} ms CPU")
         for conf in (False, True):
             d.descatter(crosses, confidence=conf)             # warm: kernels, buffers
             ts, cs = [], []
@@ -277,8 +308,15 @@ def main(argv=None) -> int:
     ap.add_argument("--freqs", default="80e6,60e6,50e6")
     ap.add_argument("--eta", type=float, default=None,
                     help="unwrap_backscatter_error (default: the settings' default)")
+    ap.add_argument("--nearfield-eta", type=float, default=None,
+                    help="nearfield_backscatter_error (default: the settings' default)")
     ap.add_argument("--fog-start", type=float, default=WINDOW_M,
                     help="the calibration's fog start plane [m] (default: the window)")
+    ap.add_argument("--nearfield-set", action="append", default=[], metavar="NAME=VALUE",
+                    help="change a near-field constant of the estimator's calibration (the "
+                         "simulator keeps its own), e.g. phase_g_back=0.6; repeatable")
+    ap.add_argument("--closed-forms", action="store_true",
+                    help="the calibration without near-field constants: the closed forms")
     ap.add_argument("--dop-origin", default="fog_start", choices=("fog_start", "camera"))
     ap.add_argument("--min-amplitude", type=float, default=2.0,
                     help="min_amplitude_dn [DN] (the settings' default is 4)")
@@ -294,9 +332,14 @@ def main(argv=None) -> int:
     from politof_node.config import Settings
     if args.eta is None:
         args.eta = Settings().unwrap_backscatter_error
+    if args.nearfield_eta is None:
+        args.nearfield_eta = Settings().nearfield_backscatter_error
+    args.nearfield_set = {k: float(v) for k, v in (x.split("=", 1) for x in args.nearfield_set)}
     freqs = [float(x) for x in args.freqs.split(",")]
     print(f"frequency set {', '.join(f'{f / 1e6:g}' for f in freqs)} MHz: unambiguous range "
-          f"{unambiguous_range_of_set_m(freqs):.2f} m; unwrap_backscatter_error {args.eta:g}")
+          f"{unambiguous_range_of_set_m(freqs):.2f} m; unwrap_backscatter_error {args.eta:g}, "
+          f"nearfield_backscatter_error {args.nearfield_eta:g}"
+          f"{' (closed forms)' if args.closed_forms else ' (near-field model)'}")
     for V in (float(x) for x in args.visibilities.split(",") if x.strip()):
         run_visibility(V, args, freqs)
     if args.wrap_table:

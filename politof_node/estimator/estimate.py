@@ -13,6 +13,7 @@ from ..config import Calibration, Settings
 from ..geometry import Geometry
 from ..phasor import Frame
 from .descatter import RobustDescatterer
+from .nearfield import NearFieldParams, estimate_sigma_t
 from .options import RobustSettings
 from .sigma import (_stride, component_variance, fog_presence, per_pixel_sigma,
                     truncated_sigma_map, weighted_median)
@@ -106,3 +107,83 @@ def estimate_state_robust(parallel: Frame, cross: Frame, geometry: Geometry, cal
     d.set_state(dataclasses.replace(first, fog_present=True))
     phase_T = d.descatter(cross, confidence=False).phase
     return state_from(*truncated_sigma_map(parallel, cross, g, settings, phase_T))
+
+
+#: the near-field model must explain the polarization difference: the block estimates of
+#: sigma_t spread by at most this share of their median (interquartile range), and, block by
+#: block, the estimates at each other frequency of the set agree with the state's: the median
+#: of the paired relative differences within this many of its standard errors (from their
+#: own scatter, 0.93 IQR / sqrt(blocks)) (docs/RANGE.md)
+NEARFIELD_MAX_BLOCK_SPREAD = 0.05
+NEARFIELD_MAX_FREQUENCY_Z = 4.0
+#: ... and paired differences below this share are accepted whatever their standard error:
+#: with the right constants they reach 0.53 % (the benchmark corridor; the polarized
+#: integrals of the estimate run past the walls and boards, whose truncation differs per
+#: frequency), without noise the standard error is ~0; constants off enough to matter give
+#: 0.6-8 % (docs/RANGE.md, the sensitivity table)
+NEARFIELD_FREQUENCY_TOLERANCE = 6e-3
+
+
+def estimate_state_nearfield(parallel: Frame, cross: Frame, geometry: Geometry,
+                             calib: Calibration, settings: Settings,
+                             stamp: Optional[float] = None, others=()) -> ScatteringState:
+    """The scattering state of an open scene with the near-field model (calibration
+    ``nearfield``, :mod:`.nearfield`): the fog-presence test first (without fog the state
+    is not valid: descattering gives the cross depth bit for bit), then sigma_t from block
+    means of the polarization difference matched to the model's polarized phase
+    (:func:`.nearfield.estimate_sigma_t`); ``sigma`` = sigma_t / alpha per metre of path,
+    in radians of this frequency's path phase, as every state.
+
+    ``others``: (parallel, cross, geometry, calibration) of the set's other frequencies that
+    have a parallel frame. The model is **checked** against the data: the block estimates
+    must agree (interquartile range at most :data:`NEARFIELD_MAX_BLOCK_SPREAD` of the
+    median) and so must, block by block, the estimates at every other frequency (the median
+    of the paired differences within :data:`NEARFIELD_MAX_FREQUENCY_Z` of its standard
+    errors, from their scatter): near-field constants that do not describe the
+    rig (a phase function, an emission profile off by a little) give a sigma that depends on
+    where in the image and at which frequency it is measured. Then sigma is NaN with
+    ``fog_present`` True: the multi-frequency descatterer publishes no depth rather than the
+    phantoms a wrong model leaves (docs/RANGE.md, the sensitivity table)."""
+    g = geometry
+    present, earl, se, n = fog_presence(parallel, cross, g, settings, RobustSettings())
+    dr = parallel.re - cross.re
+    di = parallel.im - cross.im
+    amp = np.hypot(dr, di)
+    sigma, frac, spread, fspread, fd = float("nan"), 0.0, float("nan"), float("nan"), float("nan")
+    if present:
+        def sigma_t_at(par, cr, geo, cal):
+            usable = ~par.saturated & ~cr.saturated
+            params = NearFieldParams.from_calibration(cal, geo.b)
+            return estimate_sigma_t(par.re - cr.re, par.im - cr.im, usable, geo.rays, params,
+                                    cal.alpha, geo.fmod_hz)
+        sigma_t, blocks = sigma_t_at(parallel, cross, g, calib)
+        ok = np.isfinite(blocks)
+        frac = float(np.mean(ok))
+        if np.any(ok):
+            q1, q3 = np.percentile(blocks[ok], [25, 75])
+            spread = float((q3 - q1) / sigma_t)
+        fz, fd = 0.0, 0.0
+        for o in others:
+            d = (sigma_t_at(*o)[1] - blocks) / sigma_t
+            d = d[np.isfinite(d)]
+            if d.size < 8:
+                fz = float("inf")
+                continue
+            q1, q3 = np.percentile(d, [25, 75])
+            se = 0.93 * (q3 - q1) / np.sqrt(d.size)
+            fz = max(fz, abs(float(np.median(d))) / max(se, 1e-12))
+            fd = max(fd, abs(float(np.median(d))))
+        fspread = fz
+        if spread <= NEARFIELD_MAX_BLOCK_SPREAD and (fz <= NEARFIELD_MAX_FREQUENCY_Z
+                                                     or fd <= NEARFIELD_FREQUENCY_TOLERANCE):
+            sigma = sigma_t / calib.alpha * g.mpr
+    state = ScatteringState(sigma=sigma, sigma_i=calib.alpha * sigma, alpha=calib.alpha,
+                            k0=calib.k0, valid_fraction=frac,
+                            backscatter_energy=_energy(amp, parallel, cross),
+                            fmod_hz=g.fmod_hz, phase_model=settings.phase_model,
+                            dop_origin=settings.dop_origin, stamp=stamp, sigma_map=None,
+                            fog_present=present, earliness=earl, earliness_se=se,
+                            test_pixels=n,
+                            model_check=dict(block_spread=spread, frequency_z=fspread,
+                                             frequency_difference=fd))
+    return state

@@ -29,6 +29,14 @@ and ``eta*A`` a share ``eta`` (``Settings.unwrap_backscatter_error``) of the rem
 backscatter amplitude A: what the model leaves of the backscatter is counted as noise, so a
 pixel whose phases it dominates is found ambiguous instead of unwrapped to the backscatter's
 path.
+
+With the calibration's near-field constants in an open scene (``nearfield`` set, ``fog_end``
+None; docs/RANGE.md "The near field") each frequency's psi and R come from the near-field
+model (:class:`_NearFieldDescatterer`, :mod:`.nearfield`), eq. (16) takes the tap noise out
+of |m|^2 and the set's mean offset (:meth:`MultiFrequencyDescatterer.common_offset`), eta is
+``nearfield_backscatter_error``, and a pixel needs its target detected above the noise of the
+removal in both passes (:meth:`MultiFrequencyDescatterer.detection_chi2`); a state refused
+by the model check (fog present, sigma NaN) gives no depth at all.
 """
 from __future__ import annotations
 
@@ -40,13 +48,14 @@ import cv2
 import numpy as np
 
 from ..config import Calibration, Settings
-from ..geometry import Geometry
+from ..geometry import Geometry, range_from_path_m
 from ..phasor import Frame
 from . import kernels
-from .descatter import DescatterResult, Descatterer
-from .flags import INVALID, PHASE_RANGE
+from .descatter import DescatterResult, Descatterer, Removal
+from .flags import INVALID, LOW_AMPLITUDE, NO_MODEL, PHASE_RANGE
 from .model import unpolarized_backscatter
-from .sigma import component_variance
+from .nearfield import NearFieldParams, NearFieldTable
+from .sigma import component_variance, offset_variance
 from .state import ScatteringState
 from .unwrap import UnwrapResult, unambiguous_path_m, unwrap, unwrap_descattered
 
@@ -111,6 +120,17 @@ class Backscatter:
     R: np.ndarray
     p: np.ndarray
     psi: Optional[np.ndarray]
+
+
+#: false-alarm probability of the near-field detection test (:meth:`MultiFrequencyDescatterer.
+#: detection_chi2`): a pixel of pure backscatter passes it with this probability in each pass
+DETECTION_FALSE_ALARM = 1e-5
+
+
+def _chi2_isf(p: float, dof: int) -> float:
+    """The point of chi2 with ``dof`` degrees of freedom exceeded with probability ``p``."""
+    from scipy.stats import chi2
+    return float(chi2.isf(p, dof))
 
 
 class _EndingDescatterer(Descatterer):
@@ -226,6 +246,91 @@ class _EndingDescatterer(Descatterer):
         return self.remove(cross, self.backscatter(phi_end, phase=phase), confidence)
 
 
+class _NearFieldDescatterer(Descatterer):
+    """A :class:`~.descatter.Descatterer` whose backscatter phase psi and ratio R come from
+    the near-field model of an open scene (:mod:`.nearfield`: the calibration's source
+    offset, emission profile and phase function, integrals ending per pixel at a surface)
+    instead of the closed forms; eq. (16) and the tail are the base class's."""
+
+    def __init__(self, geometry: Geometry, calib: Calibration, settings: Settings):
+        self.params = NearFieldParams.from_calibration(calib, geometry.b)
+        self.table: Optional[NearFieldTable] = None
+        super().__init__(geometry, calib, settings)
+
+    def set_state(self, state: Optional[ScatteringState]) -> None:
+        self.table = None
+        if state is None or not state.valid:
+            super().set_state(None)
+            self.state = state
+            return
+        self.state = state
+        sigma_t = state.alpha * state.sigma_per_m          # sigma per metre = sigma_t / alpha
+        kappa = sigma_t * (1.0 - state.alpha) / state.alpha
+        self.table = NearFieldTable(self.geometry.rays, self.params, sigma_t, kappa,
+                                    self.geometry.fmod_hz)
+        self._set(*self.table.lookup(None))
+        self.last_R = self._R
+        self._k0 = np.float32(state.k0)
+
+    def _remove(self, cross: Frame) -> Removal:
+        """The amplitude root of eq. (16) with the tap noise taken out of |m|^2 (numpy; the
+        base class's root otherwise, smoothing included).
+
+        ``c = |z_T| + A R`` with ``|z_T|`` the magnitude of a noisy phasor: where the target
+        is weak (every pixel in smoke) ``|m - A u|`` is at least the noise's Rayleigh mean,
+        and the root takes it from ``A R``: A comes out low by ``sd / sqrt(R^2 - 1)``, 2-5
+        DN at 80-50 MHz in 4 m visibility, a residual along the backscatter's phase at
+        every frequency, which unwraps to a phantom near the camera. Squared, eq. (16) is
+        ``(c - A R)^2 = |m - A u|^2``; with ``|m - A u|^2 - 2 var_c`` (var_c the phasor
+        component variance of the cross frame's tap noise) on the right, an unbiased
+        estimate of ``|z_T|^2``, it is the same quadratic with ``r = c^2 - |m|^2 + 2
+        var_c``."""
+        B = self._buf
+        mr, mi, s = cross.re, cross.im, cross.s
+        ur, ui, R = self._ur, self._ui, self._R
+        m2 = self._m2(cross)
+        var2 = np.float32(2) * component_variance(s, self.settings)
+        c = s * self._k0
+        q = mr * ur + mi * ui - c * R                    # Re(m conj(u)) - c R
+        r = c * c - (m2 - var2)                          # c^2 - (|m|^2 - 2 var_c)
+        disc = np.maximum(q * q - self._p * r, np.float32(0))
+        den = np.sqrt(disc) - q
+        nob = r < 0
+        ok = (den > 0) & ~nob
+        A = np.zeros(self.geometry.shape, np.float32)
+        np.divide(r, den, out=A, where=ok)
+        if self._smooth:
+            ok &= ~cross.saturated
+            A = self._smooth_amplitude(A, ok)
+        zr = mr - A * ur
+        zi = mi - A * ui
+        return Removal(A=A, zr=zr, zi=zi, m2=m2, flags=nob.view(np.uint8) << 3,  # NO_BACKSCATTER
+                       psi=self._psi, state=self.state)
+
+    def _set(self, ur, ui, R, psi):
+        self._ur, self._ui, self._R, self._psi = ur, ui, R, psi
+        self._p = R * R - np.float32(1)
+
+    def descatter_ending(self, cross: Frame, phi_end, confidence: bool = True,
+                         phase: bool = True) -> DescatterResult:
+        """Descatter ``cross`` with the integrals ending at ``phi_end`` (H, W) [rad of this
+        frequency's path phase] (NaN: no surface, the integrals run on). ``phase`` is
+        accepted for the closed forms' signature and ignored: the detection test needs
+        every frequency's backscatter phase."""
+        if not self.active:
+            return self.descatter(cross, confidence=confidence)
+        g = self.geometry
+        L = np.asarray(phi_end, np.float64) * g.mpr
+        r_end = range_from_path_m(L, g.vb.astype(np.float64), g.b2)
+        keep = self._ur, self._ui, self._R, self._p, self._psi
+        try:
+            self._set(*self.table.lookup(r_end))
+            self.last_R = self._R
+            return self.descatter(cross, confidence=confidence)
+        finally:
+            self._ur, self._ui, self._R, self._p, self._psi = keep
+
+
 class MultiFrequencyDescatterer:
     """Descattering per frequency and unwrapping over the set (module docstring).
 
@@ -254,8 +359,15 @@ class MultiFrequencyDescatterer:
         self.max_path_m = min(
             float(np.max(g.phase_from_depth(np.full(g.shape, settings.max_depth_m)))) * g.mpr,
             unambiguous_path_m(self.freqs))
-        self.descatterers = {f: _EndingDescatterer(self.geometries[f], calib.at_frequency(f),
-                                                   settings) for f in self.freqs}
+        #: the near-field model (calibration ``nearfield``) in an open scene (``fog_end``
+        #: null); else the closed forms with a table over (phi0, phi_end)
+        self.nearfield = calib.nearfield is not None and calib.fog_end is None
+        kind = _NearFieldDescatterer if self.nearfield else _EndingDescatterer
+        #: the share of A counted as phase noise (module docstring)
+        self.eta = (settings.nearfield_backscatter_error if self.nearfield
+                    else settings.unwrap_backscatter_error)
+        self.descatterers = {f: kind(self.geometries[f], calib.at_frequency(f), settings)
+                             for f in self.freqs}
         self.state: Optional[ScatteringState] = None
 
     def set_state(self, state: Optional[ScatteringState]) -> None:
@@ -273,7 +385,7 @@ class MultiFrequencyDescatterer:
 
     def phase_sd(self, res: DescatterResult, cross: Frame):
         """Standard deviation [rad] of a descattered target phase (module docstring)."""
-        eta = np.float32(self.settings.unwrap_backscatter_error)
+        eta = np.float32(self.eta)
         var = component_variance(cross.s, self.settings)
         var = var + np.square(eta * res.backscatter_amplitude)
         with np.errstate(divide="ignore", invalid="ignore"):
@@ -294,6 +406,33 @@ class MultiFrequencyDescatterer:
             L = correct(L, res.phase, d.state)
         return L / mpr
 
+    def _nothing(self, crosses: Dict[float, Frame], confidence: bool) -> MultiFrequencyResult:
+        """No depth anywhere (flag NO_MODEL and LOW_AMPLITUDE): there is fog, but the
+        near-field model does not explain it (``estimate_state_nearfield``), so what the
+        cross frames hold is backscatter as far as anyone can tell."""
+        res = {f: self.descatterers[f].descatter(crosses[f], remove=False,
+                                                 confidence=confidence and f == self.ref)
+               for f in self.freqs}
+        uw = self._unwrap(res, crosses)
+        out = self._result(res, uw, confidence)
+        out.flags |= np.uint8(NO_MODEL | LOW_AMPLITUDE)
+        out.depth[:] = np.nan
+        if out.confidence is not None:
+            out.confidence[:] = 0
+        return out
+
+    def common_offset(self, crosses: Dict[float, Frame]) -> Dict[float, Frame]:
+        """The cross frames with their offsets replaced by the mean offset of the set.
+
+        The offset is the light's (target, backscatter, ambient removed), the same at every
+        modulation frequency (the source's mean power does not depend on it); the mean of F
+        frames has 1/F of one frame's noise. Eq. (16) divides the offset's noise by
+        ``R - cos(psi - phi_T)``, 0.1-0.3 in smoke (R near 1: the backscatter is
+        concentrated near the camera), so the offset's noise dominates A's there."""
+        s = np.mean(np.stack([crosses[f].s for f in self.freqs]), axis=0, dtype=np.float32)
+        return {f: Frame(re=c.re, im=c.im, s=s, saturated=c.saturated)
+                for f, c in crosses.items()}
+
     def _unwrap(self, results: Dict[float, DescatterResult], crosses: Dict[float, Frame],
                 confidence: bool = True) -> UnwrapResult:
         """The unwrapping of the descattered frames (``confidence`` False: the result's
@@ -306,7 +445,7 @@ class MultiFrequencyDescatterer:
                 phase, [x.amplitude for x in r], [crosses[f].s for f in self.freqs],
                 [x.backscatter_amplitude for x in r], [x.flags for x in r], INVALID,
                 self.freqs, self.max_path_m, st.gain_dn_per_e, st.read_noise_dn,
-                st.unwrap_backscatter_error, 0.0, st.unwrap_min_margin, st.unwrap_max_chi2,
+                self.eta, 0.0, st.unwrap_min_margin, st.unwrap_max_chi2,
                 confidence=confidence)
         sd = np.stack([self.phase_sd(results[f], crosses[f]) for f in self.freqs])
         return unwrap(np.stack(phase), sd, self.freqs, self.max_path_m, 0.0,
@@ -324,10 +463,18 @@ class MultiFrequencyDescatterer:
         missing = [f for f in self.freqs if f not in crosses]
         if missing:
             raise ValueError(f"no cross frame at {', '.join(f'{f / 1e6:g} MHz' for f in missing)}")
+        if remove and self.nearfield and self.state is not None and self.state.fog_present \
+                and not self.state.valid:
+            return self._nothing(crosses, confidence)
+        if remove and self.nearfield and self.descatterers[self.ref].active:
+            crosses = self.common_offset(crosses)
         res = {f: self.descatterers[f].descatter(crosses[f], remove=remove,
                                                  confidence=confidence and f == self.ref)
                for f in self.freqs}
         uw = self._unwrap(res, crosses, confidence)
+        first = None
+        if remove and self.nearfield and self.descatterers[self.ref].active:
+            first = self.detection_chi2(res, crosses)
         if (remove and self.truncate and self.descatterers[self.ref].active
                 and np.isfinite(uw.path).any()):
             res = {f: self.descatterers[f].descatter_ending(
@@ -335,7 +482,62 @@ class MultiFrequencyDescatterer:
                 confidence=confidence and f == self.ref, phase=f == self.ref)
                 for f in self.freqs}
             uw = self._unwrap(res, crosses, confidence)
-        return self._result(res, uw, confidence)
+        out = self._result(res, uw, confidence)
+        if first is not None:
+            self._detect(out, crosses, first)
+        return out
+
+    def detection_chi2(self, res: Dict[float, DescatterResult], crosses: Dict[float, Frame]):
+        """Per pixel, how far the descattered target phasors of the set are from zero in
+        units of their noise, sum over the frequencies of
+
+            b^2 / var_c + a^2 / (var_c + var_A + (eta A)^2)
+
+        with ``a``, ``b`` the parts of z_T along and across the backscatter's phase psi:
+        an error of A moves z_T along psi only, and a residual of the backscatter there has
+        psi's phase at every frequency, so it unwraps consistently to a path near the
+        camera (a phantom) and its phases alone do not tell it from a target. ``var_A =
+        (2 var_c + k0^2 var_s) / (R^2 - 1)``: the spread of eq. (16)'s root where the target
+        is weak (the root moves by ``sd / sqrt(R^2 - 1)`` for a phasor error ``sd`` across
+        psi), ``var_s`` the offset's variance (:func:`.sigma.offset_variance` of the mean of
+        the set's F frames)."""
+        eta = np.float32(self.eta)
+        F = len(self.freqs)
+        total = np.zeros(self.geometries[self.ref].shape, np.float32)
+        for f in self.freqs:
+            r, c, d = res[f], crosses[f], self.descatterers[f]
+            var_c = component_variance(c.s, self.settings)
+            var_s = offset_variance(c.s, self.settings) / np.float32(F)
+            R = d.last_R
+            var_A = (2 * var_c + np.float32(d._k0) ** 2 * var_s) / np.maximum(
+                R * R - 1, np.float32(1e-4))
+            rel = r.phase - r.backscatter_phase
+            a = r.amplitude * np.cos(rel)
+            b = r.amplitude * np.sin(rel)
+            total += b * b / var_c + a * a / (var_c + var_A + np.square(eta * r.backscatter_amplitude))
+        return total
+
+    def _detect(self, out: MultiFrequencyResult, crosses: Dict[float, Frame],
+                first: np.ndarray) -> None:
+        """Pixels whose target is not detected above the noise of the backscatter's removal
+        (:meth:`detection_chi2` below the point of chi2 with 2F degrees of freedom exceeded with
+        probability :data:`DETECTION_FALSE_ALARM`),
+        in the last pass or in the first, get no depth, flag LOW_AMPLITUDE.
+
+        The first pass (integrals to infinity) counts because the truncated pass has a
+        phantom fixed point: a path unwrapped near the camera by noise ends the integrals
+        there, the backscatter beyond it is left in z_T, and that residual lies near the
+        camera at every frequency, so it unwraps to the same path and is 'detected' (20 DN
+        in 4 m visibility). A real surface is already there in the first pass: its direct
+        return, less the tail of backscatter beyond it that the first pass removes too."""
+        chi2 = self.detection_chi2(out.per_frequency, crosses)
+        thr = np.float32(_chi2_isf(DETECTION_FALSE_ALARM, 2 * len(self.freqs)))
+        weak = ~((chi2 >= thr) & (first >= thr))
+        out.flags |= weak.view(np.uint8) * np.uint8(LOW_AMPLITUDE)
+        out.depth[weak] = np.nan
+        if out.confidence is not None:
+            out.confidence[weak] = 0
+        out.detection_chi2 = chi2
 
     def _result(self, res, uw: UnwrapResult, confidence: bool) -> MultiFrequencyResult:
         g = self.geometries[self.ref]
