@@ -482,14 +482,18 @@ def run(args) -> dict:
 
 def _open_calibration(out: Path) -> Path:
     """The package's calibration with the open scenes' fog: from the camera's window on, no
-    back wall (``fog_end`` null), written to ``out/calibration_open.yaml``."""
+    back wall (``fog_end`` null), and the near-field constants of the emulated rig (the
+    defaults of ``config.NearField``: the rig's emission profile and polarizer leak, water
+    fog's phase function; docs/RANGE.md "The near field"), written to
+    ``out/calibration_open.yaml``."""
+    import dataclasses
     from ..calibration.common import render_updates
-    from ..config import DEFAULT_CALIBRATION
+    from ..config import DEFAULT_CALIBRATION, NearField
     from ..sim.fog import WINDOW_Z_M
     p = out / "calibration_open.yaml"
     text = render_updates(Path(DEFAULT_CALIBRATION).read_text(),
                           {"fog_start": {"kind": "plane", "value_m": WINDOW_Z_M},
-                           "fog_end": None})
+                           "fog_end": None, "nearfield": dataclasses.asdict(NearField())})
     p.write_text(text)
     return p
 
