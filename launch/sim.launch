@@ -35,6 +35,8 @@
   <arg name="rate_hz" default="0.0"/>
   <!-- calibration file (default the package's config/calibration.yaml) -->
   <arg name="calibration" default="$(find politof_node)/config/calibration.yaml"/>
+  <!-- estimator settings file (default the package's config/processing.yaml) -->
+  <arg name="processing" default="$(find politof_node)/config/processing.yaml"/>
   <!-- depth method (polarimetric or a baseline) -->
   <arg name="method" default="polarimetric"/>
   <!-- run the cloud filter -->
@@ -68,6 +70,7 @@
     <arg name="rate_hz" value="$(arg rate_hz)"/>
     <arg name="method" value="$(arg method)"/>
     <arg name="calibration" value="$(arg calibration)"/>
+    <arg name="processing" value="$(arg processing)"/>
     <arg name="cloud" value="$(arg cloud)"/>
     <arg name="respawn" value="$(arg respawn)"/>
     <arg name="respawn_driver" value="$(arg respawn_driver)"/>

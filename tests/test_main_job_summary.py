@@ -32,6 +32,7 @@ def test_summary_names_rate_gap_and_accuracy_by_angle():
                time_scale=1.0, parallel_every_s=30.0, record=False,
                rates_hz=dict(depth=29.7, points=29.7, filtered_cloud=1.2, scattering_state=0.1),
                depth_frames_in_run=1782, longest_gap_ms=151.0, longest_stamp_gap_ms=100.0,
+               gap_edges_ms=dict(start=40.0, between=151.0, end=12.0),
                largest_gaps=[(151.0, 50.1, 90.0, 90.0)],
                accuracy_by_angle={"cross (90 +- 1 deg)": dict(m, frames=900, scored=30)},
                accuracy={"live (ROS, emulated devices)": m}, frames_scored=30,
@@ -44,7 +45,9 @@ def test_summary_names_rate_gap_and_accuracy_by_angle():
                stage_diagnostics=[(40.0, 2, "10.0", "stage lost for 10 s")])
     text = summary_markdown(res)
     assert "29.70 Hz (1782 frames)" in text
-    assert "151 ms on arrival, 100 ms between capture stamps" in text
+    assert "151 ms on arrival" in text and "100 ms between capture stamps" in text
+    assert ("start of the run to the first depth frame 40 ms, longest between two depth "
+            "frames 151 ms, last depth frame to the end of the run 12 ms") in text
     assert "| cross (90 +- 1 deg) | 900 | 30 | 4.20 |" in text
     assert "Stage unplugged from 30.0 to 90.0 s: 2 depth frames" in text
     assert "longest gap 58000 ms" in text and "lost for 10.0 s" in text

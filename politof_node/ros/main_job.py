@@ -307,9 +307,12 @@ def run(args) -> dict:
         L_depth.on_kept = scorer.put
         angles: Dict[float, float] = {}          # capture stamp -> polarizer angle [deg]
 
+        joint_arrivals: List = []               # (arrival [s], polarizer angle [deg])
+
         def on_joint(m):
             if m.position:
                 angles[m.header.stamp.to_sec()] = float(np.degrees(m.position[0]))
+                joint_arrivals.append((time.time(), float(np.degrees(m.position[0]))))
         rospy.Subscriber("/camera/joint_states", JointState, on_joint, queue_size=100)
         L_points = _Listener("/camera/depth/points", PointCloud2)
         L_filt = _Listener("/camera/points_filtered", PointCloud2)
@@ -332,7 +335,9 @@ def run(args) -> dict:
             extra.update(fmod_hz=0.0, frequencies_hz="[" + ", ".join(
                 f"{f:.1f}" for f in args.frequencies) + "]")
         if open_scene:
-            extra["calibration"] = str(_open_calibration(out))
+            extra["calibration"] = str(_open_calibration(out, world, args.frequencies))
+            if args.frequencies:
+                extra["processing"] = str(_open_processing(out, args.frequencies))
         system = h.Launch(master, "sim.launch", ns="camera", scene=args.scene, fog=args.fog,
                           binning=args.binning, mode=args.mode, method=args.method,
                           parallel_every_s=args.parallel_every_s,
@@ -381,6 +386,13 @@ def run(args) -> dict:
                                scattering_state=L_state.rate_hz(t0, t1))
         res["diagnostics"] = diags
         res["longest_gap_ms"] = 1000 * longest_gap_s(L_depth.times, t0, t1)
+        # where the longest gap is: from the run's start to its first depth frame, between
+        # two depth frames, or from the last one to the run's end (depth stopped)
+        res["gap_edges_ms"] = gap_edges_ms(L_depth.times, t0, t1)
+        # and what the stage did meanwhile: the share of joint_states that arrived in the
+        # longest gap with the polarizer off cross (the parallel refresh's moves)
+        res["longest_gap_off_cross"] = off_cross_share(
+            joint_arrivals, *longest_gap_interval(L_depth.times, t0, t1))
         pairs = [(s, t) for s, t in zip(L_depth.stamps, L_depth.times) if t0 <= t <= t1]
         st = sorted(s for s, _ in pairs)
         res["longest_stamp_gap_ms"] = (1000 * float(np.max(np.diff(st))) if len(st) > 1
@@ -408,28 +420,35 @@ def run(args) -> dict:
     for a in res.pop("depth_angles", []):
         k = angle_class(a) if np.isfinite(a) else "unknown"
         counts[k] = counts.get(k, 0) + 1
-    cal = load_calibration(str(_open_calibration(out)) if open_scene else None)
-    st = load_settings()
+    cal = load_calibration(str(_open_calibration(out, world, args.frequencies))
+                           if open_scene else None)
+    st = load_settings(str(_open_processing(out, args.frequencies))
+                       if open_scene and args.frequencies else None)
+    # the core runs the method the system ran (and its baseline without descattering) on a
+    # capture of the same world, with the node's calibration and settings
+    core_names, fmod = core_methods(args.method, args.frequencies)
+    core = {name: [] for name in core_names}
+    core_depths: Dict[str, List] = {name: [] for name in core_names}
+    for _ in range(2):
+        cap = world.capture(fmod_hz=fmod)
+        for name in core:
+            d = run_method(name, cap, cal, st).depth
+            core[name].append(depth_metrics(d, gt))
+            core_depths[name].append(d)
     if open_scene:
         res["range"] = range_figures(world, scorer.depths)
-    core = {name: [] for name in ("polarimetric", "cross")}
-    for _ in range(2):
-        cap = world.capture()
-        for name in core:
-            core[name].append(depth_metrics(run_method(name, cap, cal, st).depth, gt))
+        res["range_core"] = {name: range_figures(world, ds) for name, ds in core_depths.items()}
 
     def med(ms, k):
         return float(np.median([getattr(m, k) for m in ms])) if ms else float("nan")
     res["accuracy"] = {
         "live (ROS, emulated devices)": {k: med(live, k) for k in ("rmse_cm", "rel_error",
                                                                     "std_cm", "coverage")},
-        "core polarimetric (run_method)": {k: med(core["polarimetric"], k)
-                                           for k in ("rmse_cm", "rel_error", "std_cm",
-                                                     "coverage")},
-        "core cross, no descattering": {k: med(core["cross"], k)
-                                        for k in ("rmse_cm", "rel_error", "std_cm",
-                                                  "coverage")},
     }
+    for name, label in zip(core_names, (f"core {core_names[0]} (run_method)",
+                                        f"core {core_names[1]}, no descattering")):
+        res["accuracy"][label] = {k: med(core[name], k) for k in ("rmse_cm", "rel_error",
+                                                                   "std_cm", "coverage")}
     res["accuracy_by_angle"] = {
         k: dict({q: med(v, q) for q in ("rmse_cm", "rel_error", "std_cm", "coverage")},
                 scored=len(v), frames=counts.get(k, 0))
@@ -480,22 +499,94 @@ def run(args) -> dict:
     return res
 
 
-def _open_calibration(out: Path) -> Path:
+def _open_calibration(out: Path, world=None, frequencies=None) -> Path:
     """The package's calibration with the open scenes' fog: from the camera's window on, no
-    back wall (``fog_end`` null), and the near-field constants of the emulated rig (the
+    back wall (``fog_end`` null), the near-field constants of the emulated rig (the
     defaults of ``config.NearField``: the rig's emission profile and polarizer leak, water
-    fog's phase function; docs/RANGE.md "The near field"), written to
-    ``out/calibration_open.yaml``."""
+    fog's phase function; docs/RANGE.md "The near field") and, for a frequency set, k0 per
+    frequency (``k0_by_fmod``, the emulated sensor's demodulation contrast: the 0.71 of
+    80 MHz at 60 and 50 MHz left backscatter in the descattered phasors, phantoms at 4-8 m),
+    written to ``out/calibration_open.yaml``."""
     import dataclasses
     from ..calibration.common import render_updates
     from ..config import DEFAULT_CALIBRATION, NearField
     from ..sim.fog import WINDOW_Z_M
     p = out / "calibration_open.yaml"
-    text = render_updates(Path(DEFAULT_CALIBRATION).read_text(),
-                          {"fog_start": {"kind": "plane", "value_m": WINDOW_Z_M},
-                           "fog_end": None, "nearfield": dataclasses.asdict(NearField())})
-    p.write_text(text)
+    updates = {"fog_start": {"kind": "plane", "value_m": WINDOW_Z_M},
+               "fog_end": None, "nearfield": dataclasses.asdict(NearField())}
+    if world is not None and frequencies:
+        updates["k0_by_fmod"] = {int(round(f / 1e6)): float(world.sensor.k0(f))
+                                 for f in frequencies}
+    p.write_text(render_updates(Path(DEFAULT_CALIBRATION).read_text(), updates))
     return p
+
+
+#: the open scenes' depth range [m] with a frequency set (bench/bench_range.py's): the
+#: chamber's max_depth_m (1.8 m) made every pixel beyond one 80 MHz wrap invalid
+OPEN_MAX_DEPTH_M = 14.0
+#: the open scenes' amplitude floor [DN] with a frequency set (bench_range.py's): the
+#: unwrapping's noise test decides below the chamber's 4 DN
+OPEN_MIN_AMPLITUDE_DN = 2.0
+
+
+def open_processing_updates(frequencies) -> dict:
+    """The estimator settings an open scene's frequency set needs in place of the chamber's
+    (config/processing.yaml): ``max_depth_m`` up to the set's unambiguous range (at most
+    :data:`OPEN_MAX_DEPTH_M`), ``min_amplitude_dn`` :data:`OPEN_MIN_AMPLITUDE_DN` and the
+    set itself, as in ``bench/bench_range.py``."""
+    from ..frequencies import unambiguous_range_of_set_m
+    freqs = [float(f) for f in frequencies]
+    return {"max_depth_m": float(min(OPEN_MAX_DEPTH_M, unambiguous_range_of_set_m(freqs))),
+            "min_amplitude_dn": OPEN_MIN_AMPLITUDE_DN, "frequencies_hz": freqs}
+
+
+def _open_processing(out: Path, frequencies) -> Path:
+    """config/processing.yaml with :func:`open_processing_updates`, written to
+    ``out/processing_open.yaml`` (the processing node's ``processing_file``)."""
+    from ..calibration.common import render_updates
+    from ..config import DEFAULT_PROCESSING
+    p = out / "processing_open.yaml"
+    p.write_text(render_updates(Path(DEFAULT_PROCESSING).read_text(),
+                                open_processing_updates(frequencies)))
+    return p
+
+
+def core_methods(method: str, frequencies):
+    """(the method the system runs and its baseline without descattering, the capture's
+    ``fmod_hz``) of the core comparison: ``range`` / ``cross-mf`` on a capture of the whole
+    frequency set, else the method and ``cross`` at 80 MHz."""
+    from ..methods import get_method
+    if frequencies and getattr(get_method(method), "multi_frequency", False):
+        return (method, "cross-mf"), [float(f) for f in frequencies]
+    return (method if method != "cross" else "polarimetric", "cross"), 80e6
+
+
+def longest_gap_interval(times, t0: float, t1: float):
+    """(start, end) [s] of the gap :func:`longest_gap_s` measures."""
+    t = np.concatenate([[t0], np.sort(np.asarray([x for x in times if t0 <= x <= t1],
+                                                   np.float64)), [t1]])
+    i = int(np.argmax(np.diff(t)))
+    return float(t[i]), float(t[i + 1])
+
+
+def off_cross_share(arrivals, a: float, b: float, tolerance_deg: float = 1.0) -> dict:
+    """Of the joint_states ``arrivals`` (arrival [s], polarizer angle [deg]) in [a, b]: how
+    many, and the share with the polarizer more than ``tolerance_deg`` off cross (moving to
+    or at the parallel angle: no frame of a depth frame is taken there)."""
+    ang = np.asarray([g for t, g in arrivals if a <= t <= b], np.float64)
+    off = np.abs((ang - 90.0 + 90.0) % 180.0 - 90.0) > tolerance_deg
+    return dict(n=int(ang.size), share=float(off.mean()) if ang.size else float("nan"))
+
+
+def gap_edges_ms(times, t0: float, t1: float) -> dict:
+    """The gaps of :func:`longest_gap_s` at the edges [ms]: ``start`` (t0 to the first depth
+    frame in [t0, t1]: the start-up and the first parallel refresh), ``end`` (the last one to
+    t1: depth stopped before the run ended) and ``between`` (the longest between two)."""
+    t = np.sort(np.asarray([x for x in times if t0 <= x <= t1], np.float64))
+    if not t.size:
+        return dict(start=1000 * (t1 - t0), end=float("nan"), between=float("nan"))
+    return dict(start=1000 * float(t[0] - t0), end=1000 * float(t1 - t[-1]),
+                between=1000 * float(np.max(np.diff(t))) if t.size > 1 else float("nan"))
 
 
 #: range bins of the evaluation [m]: one 80 MHz wrap, then 4 and 8 m
@@ -525,11 +616,14 @@ def range_figures(world, depths) -> dict:
         name = f"{lo:g}-{hi:g} m"
         if not m.any():
             continue
-        errs, cov, gross = [], [], []
+        errs, cov, cov_vis, gross = [], [], [], []
+        mv = m & vis
         for d in depths:
             d = np.asarray(d, np.float64)
             ok = m & np.isfinite(d)
             cov.append(ok.sum() / m.sum())
+            if mv.any():
+                cov_vis.append(np.count_nonzero(mv & np.isfinite(d)) / np.count_nonzero(mv))
             e = d[ok] - gt[ok]
             if e.size:
                 gross.append(float(np.mean(np.abs(e) > 0.5)))
@@ -537,22 +631,51 @@ def range_figures(world, depths) -> dict:
                             if np.any(np.abs(e) <= 0.5) else float("nan"))
         out["bins"][name] = dict(pixels=int(m.sum()), direct_above_3_sigma=float(vis[m].mean()),
                                  coverage=float(np.median(cov)) if cov else float("nan"),
+                                 coverage_visible=(float(np.median(cov_vis)) if cov_vis
+                                                   else float("nan")),
                                  gross_share=float(np.median(gross)) if gross else float("nan"),
                                  rmse_cm=_median_of_finite(errs))
     return out
 
 
-def _range_lines(r: dict) -> List[str]:
-    """The summary's section on range (open scenes)."""
+def _off_cross_text(o) -> str:
+    """What the stage did during the longest gap, for the summary."""
+    if not o or not o["n"]:
+        return ""
+    return (f"; during the longest gap {100 * o['share']:.0f} % of {o['n']} joint_states had "
+            "the polarizer off cross (continuous mode's parallel refresh: the stage turns to "
+            "the parallel angle and back, and a frequency set is taken at rest only)")
+
+
+def _edge_text(e) -> str:
+    """The start / between / end parts of the longest gap, for the summary."""
+    if not e:
+        return "?"
+    return (f"start of the run to the first depth frame {e['start']:.0f} ms, longest between "
+            f"two depth frames {e['between']:.0f} ms, last depth frame to the end of the run "
+            f"{e['end']:.0f} ms")
+
+
+def _range_lines(r: dict, core: Optional[dict] = None) -> List[str]:
+    """The summary's section on range (open scenes): the live figures and, per bin, the core
+    methods' on captures of the same world (``core``: name -> :func:`range_figures`)."""
+    core = core or {}
     lines = ["## Range (open scene, object pixels, lit)", "",
              f"{r['object_pixels']} object pixels, {100 * r['beyond_1_87_m']:.1f} % beyond 1.87 m "
-             "(one 80 MHz wrap).", "",
-             "| range bin | pixels | direct > 3 sigma | live coverage | gross (> 0.5 m) | "
-             "RMSE of the rest [cm] |", "|---|---|---|---|---|---|"]
+             "(one 80 MHz wrap). Coverage: the share of the bin's pixels with a depth (of "
+             "those whose direct return is above 3 sigma in parentheses); gross: the share of "
+             "the published pixels more than 0.5 m off; RMSE of the rest.", "",
+             "| range bin | pixels | direct > 3 sigma | source | coverage (of visible) | "
+             "gross (> 0.5 m) | RMSE of the rest [cm] |", "|---|---|---|---|---|---|---|"]
+
+    def pc(x):
+        return f"{100 * x:.1f} %" if x is not None and np.isfinite(x) else "nan"
     for name, b in r["bins"].items():
-        lines.append(f"| {name} | {b['pixels']} | {100 * b['direct_above_3_sigma']:.1f} % | "
-                     f"{100 * b['coverage']:.1f} % | {100 * b['gross_share']:.1f} % | "
-                     f"{b['rmse_cm']:.2f} |")
+        for src, bb in [("live (ROS)", b)] + [(f"core {k}", c["bins"].get(name, {}))
+                                               for k, c in core.items()]:
+            lines.append(f"| {name} | {b['pixels']} | {100 * b['direct_above_3_sigma']:.1f} % | "
+                         f"{src} | {pc(bb.get('coverage'))} ({pc(bb.get('coverage_visible'))}) "
+                         f"| {pc(bb.get('gross_share'))} | {bb.get('rmse_cm', float('nan')):.2f} |")
     return lines + [""]
 
 
@@ -572,8 +695,10 @@ def summary_markdown(res: dict) -> str:
              "## Depth without gaps", "",
              f"- depth/image received: {res['rates_hz']['depth']:.2f} Hz "
              f"({res['depth_frames_in_run']} frames)",
-             f"- longest gap between depth frames: {res['longest_gap_ms']:.0f} ms on arrival, "
-             f"{res['longest_stamp_gap_ms']:.0f} ms between capture stamps",
+             f"- longest gap without depth: {res['longest_gap_ms']:.0f} ms on arrival "
+             f"(counting the run's edges: {_edge_text(res.get('gap_edges_ms'))}), "
+             f"{res['longest_stamp_gap_ms']:.0f} ms between capture stamps"
+             + _off_cross_text(res.get("longest_gap_off_cross")),
              "- largest gaps on arrival [ms] (at [s], polarizer angle before -> after): "
              + ", ".join(f"{g:.0f} ({t:.1f} s, {a:.1f} -> {b:.1f})"
                          for g, t, a, b in res.get("largest_gaps", [])), "",
@@ -602,7 +727,7 @@ def summary_markdown(res: dict) -> str:
     lines += ["", f"Live figures: median over {res['frames_scored']} sampled depth frames of "
                   f"{res['depth_frames_received']} received. Core figures: the same world "
                   "captured by the simulator and run through politof_node.methods.", "",
-              *(_range_lines(res["range"]) if "range" in res else []),
+              *(_range_lines(res["range"], res.get("range_core")) if "range" in res else []),
               "## Rates and latency", "",
               f"- taps (driver): {diag('driver: capture', 'rate [Hz]')} Hz",
               f"- depth/image received: {res['rates_hz']['depth']:.2f} Hz",
