@@ -65,6 +65,11 @@
   <arg name="fit_window_s" default="$(eval 12.0 if arg('mode') == 'sweep' else 0.0)"/>
   <arg name="refit_every_s" default="5.0"/>
   <arg name="max_state_age_s" default="60.0"/>
+  <!-- processing: a CSV line per published frame with its timeline (processing_node's
+       timing_log; the main job reads it to tell where a gap between depth frames began) -->
+  <arg name="timing_log" default=""/>
+  <!-- driver: a CSV line per published capture (driver_node's timing_log) -->
+  <arg name="driver_timing_log" default=""/>
   <arg name="fmod_hz" default="80000000.0"/>
   <arg name="integration_time_us" default="300.0"/>
   <!-- capture rate limit [Hz]; 0 = as fast as the devices go -->
@@ -135,6 +140,7 @@
       <param name="binning" value="$(arg binning)"/>
       <param name="rate_hz" value="$(arg rate_hz)"/>
       <param name="allow_register_writes" value="$(arg allow_register_writes)"/>
+      <param name="timing_log" value="$(arg driver_timing_log)"/>
     </node>
 
     <!-- clear_params: a new launch starts from these values, not from those tuned live
@@ -150,6 +156,7 @@
       <param name="fit_window_s" value="$(arg fit_window_s)"/>
       <param name="refit_every_s" value="$(arg refit_every_s)"/>
       <param name="max_state_age_s" value="$(arg max_state_age_s)"/>
+      <param name="timing_log" value="$(arg timing_log)"/>
     </node>
 
     <!-- cloud_node reads depth/points and writes points_filtered (both relative) -->

@@ -31,6 +31,9 @@
   <!-- processing: state refit window in sweep mode [s], maximum state age [s] -->
   <arg name="fit_window_s" default="$(eval 12.0 if arg('mode') == 'sweep' else 0.0)"/>
   <arg name="max_state_age_s" default="60.0"/>
+  <!-- processing: per-frame timeline CSV (processing_node's timing_log; '' none) -->
+  <arg name="timing_log" default=""/>
+  <arg name="driver_timing_log" default=""/>
   <!-- capture rate limit [Hz]; 0 = as fast as the emulated devices go -->
   <arg name="rate_hz" default="0.0"/>
   <!-- calibration file (default the package's config/calibration.yaml) -->
@@ -65,6 +68,8 @@
     <arg name="sweep_angles_deg" value="$(arg sweep_angles_deg)"/>
     <arg name="fit_window_s" value="$(arg fit_window_s)"/>
     <arg name="max_state_age_s" value="$(arg max_state_age_s)"/>
+    <arg name="timing_log" value="$(arg timing_log)"/>
+    <arg name="driver_timing_log" value="$(arg driver_timing_log)"/>
     <arg name="rate_hz" value="$(arg rate_hz)"/>
     <arg name="method" value="$(arg method)"/>
     <arg name="calibration" value="$(arg calibration)"/>

@@ -569,6 +569,35 @@ class ProcessingCore:
         return out
 
 
+def warm_up_frames(settings: Settings, width: int = 32,
+                   height: int = 24) -> List[DecodedTaps]:
+    """A small synthetic sequence that takes a core through every step of a stream: a
+    cross frame at rest (held), a parallel frame (the pair: a state), a frame at 45 deg
+    while the stage moves (the angle correction), another cross frame. The taps are a plain phasor
+    model (a target at 0.8 m with backscatter) plus a fixed pseudo-random noise; the numbers
+    do not matter, only the code paths and dtypes (the processing node runs it through a
+    throwaway core before subscribing: its ``warm_up``)."""
+    fmod = float(settings.frequencies_hz[0]) if settings.frequencies_hz else 80e6
+    rng = np.random.default_rng(0)
+    K = np.array([[0.9 * width, 0, width / 2], [0, 0.9 * width, height / 2], [0, 0, 1.0]])
+    phi = 4 * np.pi * fmod * 0.8 / 299792458.0
+    shifts = np.arange(4) * np.pi / 2
+    out = []
+    for n, (kind, angle, moving, amp) in enumerate((("cross", 90.0, False, 200.0),
+                                                     ("parallel", 0.0, False, 450.0),
+                                                     ("angled", 45.0, True, 325.0),
+                                                     ("cross", 90.0, False, 200.0))):
+        taps = 600.0 + amp * np.cos(phi - shifts)[:, None, None] \
+            + 10.0 * rng.standard_normal((4, height, width))
+        out.append(DecodedTaps(stamp=1.0 + 0.5 * n, seq_id=n, kind=kind, angle_deg=angle,
+                               taps=np.clip(taps, 0, 4095).astype(np.uint16),
+                               ambient=np.full((height, width), 200, np.uint16),
+                               tap_order=[0, 1, 2, 3], fmod_hz=fmod, K=K, dist=None,
+                               light_offset_m=np.array([0.02, 0.0, 0.0]),
+                               saturation_dn=4095.0, moving=moving))
+    return out
+
+
 def _single(ctx: MethodContext) -> MethodContext:
     """A multi-frequency method's context for one pair (its ``pair``): the state's."""
     return dataclasses.replace(ctx, frequency_pairs={ctx.geometry.fmod_hz: ctx.pair},

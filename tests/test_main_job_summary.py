@@ -49,3 +49,76 @@ def test_summary_names_rate_gap_and_accuracy_by_angle():
     assert "Stage unplugged from 30.0 to 90.0 s: 2 depth frames" in text
     assert "longest gap 58000 ms" in text and "lost for 10.0 s" in text
     assert not math.isnan(res["longest_gap_ms"])
+
+
+def test_stamp_gaps_are_listed_in_stamp_order_with_their_arrivals():
+    from politof_node.ros.main_job import _largest_stamp_gaps
+    # (arrival, stamp, angle): the second frame arrives late, the third is on time
+    tl = [(0.0, 0.0, 0.0), (0.5, 0.4, 0.9), (0.51, 1.4, 9.2), (0.54, 1.433, 9.6)]
+    g = _largest_stamp_gaps(tl, 2)
+    assert g[0] == (1000.0, 0.4, 0.5, 0.51, 0.9, 9.2)
+    assert g[1][0] == 400.0 and g[1][1] == 0.0
+
+
+def _timing_rows(n, period=1 / 30.0, slow=None, skip=()):
+    """A processing node's timing log of ``n`` frames (stamp -> row), every stage 1 ms, the
+    frame ``slow`` = (index, column, extra s) late from that stage on; frames with an index
+    in ``skip`` missing (dropped)."""
+    rows, arrivals = {}, {}
+    cols = ("stamp", "received", "drv_published", "callback", "worker", "computed",
+            "depth_published")
+    for i in range(n):
+        if i in skip:
+            continue
+        t = 100.0 + i * period
+        r = {}
+        for k, c in enumerate(cols):
+            r[c] = t + 0.001 * k
+            if slow and slow[0] == i and k >= cols.index(slow[1]):
+                r[c] += slow[2]
+        r["seq_id"] = float(i)
+        rows[round(t, 6)] = r
+        arrivals[round(t, 6)] = r["depth_published"] + 0.001
+    return rows, arrivals
+
+
+def test_gap_causes_name_the_slow_stage_or_the_missing_frames():
+    from politof_node.ros.main_job import explain_gaps
+    rows, arr = _timing_rows(30, slow=(10, "computed", 0.08))
+    s9, s10 = 100.0 + 9 / 30.0, 100.0 + 10 / 30.0
+    e = explain_gaps([(113.0, s9, s10, arr[round(s10, 6)])], rows, arr, 1 / 30.0)[0]
+    assert e["missing_frames"] == 0
+    assert e["excess_ms"]["decode + compute"] == pytest.approx(80.0, abs=0.5)
+    assert e["cause"].startswith("decode + compute: +80 ms")
+    # frames 11-13 published by the driver (their seq ids skipped) but not by the processing
+    rows, arr = _timing_rows(30, skip=(11, 12, 13))
+    s10, s14 = 100.0 + 10 / 30.0, 100.0 + 14 / 30.0
+    e = explain_gaps([(133.0, s10, s14, arr[round(s14, 6)])], rows, arr, 1 / 30.0)[0]
+    assert e["missing_frames"] == 3 and e["skipped_seq_ids"] == 3
+    assert "dropped by the processing node" in e["cause"]
+    # the same gap with consecutive seq ids: the driver never published the frames between
+    rows[round(s14, 6)]["seq_id"] = 11.0
+    e = explain_gaps([(133.0, s10, s14, arr[round(s14, 6)])], rows, arr, 1 / 30.0)[0]
+    assert e["skipped_seq_ids"] == 0 and "never published by the driver" in e["cause"]
+
+
+def test_process_cpu_is_read_per_node_from_proc(tmp_path):
+    """A child whose command line names it as the driver is found below its parent and its
+    CPU time counted (a busy loop of ~0.3 s of CPU)."""
+    import subprocess
+    import sys
+    import time
+    from politof_node.ros.main_job import process_cpu_s
+    code = "import time\nt = time.process_time()\nwhile time.process_time() - t < 0.3: pass\n" \
+           "time.sleep(30)"
+    p = subprocess.Popen([sys.executable, "-c", code, "__name:=driver"])
+    try:
+        deadline = time.monotonic() + 30
+        while process_cpu_s([p.pid]).get("driver", 0.0) < 0.25:
+            assert time.monotonic() < deadline, process_cpu_s([p.pid])
+            time.sleep(0.1)
+        got = process_cpu_s([p.pid])
+        assert set(got) == {"driver"} and 0.25 <= got["driver"] < 5.0
+    finally:
+        p.kill()
+        p.wait()

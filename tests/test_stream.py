@@ -264,3 +264,21 @@ def test_methods_that_need_the_parallel_frame_get_it(caps):
     assert [type(o) for o in outs] == [CrossOutput] and outs[0].state is None
     ref = run_method("conventional", caps[0], cal, st)
     assert np.array_equal(outs[0].images["depth"], ref.depth, equal_nan=True)
+
+
+def test_warm_up_frames_take_a_core_through_every_step():
+    """The processing node's warm-up sequence: a held cross frame, the pair's state, the
+    angle correction of a moving frame and a plain cross frame, each with finite depth (so
+    that the kernels the stream needs are the ones it loads)."""
+    from politof_node.stream import warm_up_frames
+    cal, st = load_calibration(), load_settings()
+    core = ProcessingCore(cal, st, "polarimetric", any_angle=True)
+    kinds = []
+    for f in warm_up_frames(st):
+        for o in core.process(f, ALL):
+            kinds.append(type(o).__name__)
+            if isinstance(o, CrossOutput):
+                assert set(o.images) == set(IMAGE_OUTPUTS)
+                assert np.isfinite(o.images["depth"]).mean() > 0.9
+    assert kinds.count("StateOutput") == 1 and kinds.count("CrossOutput") == 4
+    assert core.counts["angled_out"] == 2 and core.counts["pairs"] == 1

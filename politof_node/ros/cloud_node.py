@@ -17,6 +17,12 @@ Parameters (private, ``~name``):
   ``min_points`` (int, 10)               fewer finite points: publish the cloud unfiltered
   ``fast_receive`` (bool, true)          read each cloud with one socket read
                                          (politof_node.ros.socket_patch)
+  ``nice`` (int, 10)                     added to the node's scheduling niceness at start
+                                         (``os.nice``): on a machine with few cores the
+                                         filter, which runs as often as the CPU lets it
+                                         (newest cloud wins), then yields to the driver and
+                                         the processing node, whose depth must not gap; it
+                                         still takes every idle cycle. 0: unchanged
 
 Subscribes:
   ``depth/points`` (sensor_msgs/PointCloud2)   organized cloud of processing_node
@@ -53,6 +59,7 @@ class CloudNodeConfig:
     normal_max_neighbors: int = 30
     min_points: int = 10
     fast_receive: bool = True
+    nice: int = 10
 
 
 def filter_cloud(xyz: np.ndarray, intensity: Optional[np.ndarray], cfg: CloudNodeConfig):
@@ -215,6 +222,12 @@ def main(argv=None) -> int:
     if cfg.fast_receive:
         from . import socket_patch
         socket_patch.install()
+    if cfg.nice:
+        import os
+        try:
+            os.nice(int(cfg.nice))
+        except OSError as e:
+            rospy.logwarn(f"cloud_node: nice {cfg.nice}: {e}")
     CloudNode(cfg)
     rospy.spin()
     return 0

@@ -56,6 +56,21 @@ Parameters (private, ``~name``):
                                          continuous mode the sensor frame rate, else none
   ``publish_tf`` (bool, true)            publish the static link -> optical frame TF
   ``joint_name`` (str, '')               polarizer joint; '' = <camera_name>_polarizer_joint
+  ``timing_log`` (str, '')               append one CSV line per published capture to this
+                                         file, on the ROS clock [s]: seq_id, its stamp (the
+                                         read-out start of its first phase), when its last
+                                         phase's data arrived from the bridge, when the
+                                         message was handed to rospy and when that returned
+                                         (:data:`TIMING_HEADER`; the main job joins it with
+                                         the processing node's by seq_id). '': none
+  ``freeze_gc_after_frames`` (int, 30)   after this many captures (the first move of the
+                                         schedule, long before the first depth: a state
+                                         needs the parallel visit), one full garbage
+                                         collection, then ``gc.freeze()``: the start-up's
+                                         objects (numba, LLVM, the emulator's caches, rospy)
+                                         leave the collector's generations, so that a later
+                                         full collection, which stops the capture thread,
+                                         walks only what came after. 0: never
 
 Publishes:
   ``taps`` (politof_node/PolarTaps)      every capture (self-describing, see the message)
@@ -102,9 +117,13 @@ from ..devices.mlx75027 import OutputMode
 from ..devices.registry import is_emulated
 from ..devices.rig import STREAMING_MODES, Acquisition, Devices, RigConfig, Shot
 from .conversions import OPTICAL_FROM_LINK_QUATERNION, camera_info_from_yaml
-from .diagnostics import ERROR, OK, WARN, RateMeter, start_updater
+from .diagnostics import ERROR, OK, WARN, GcPauses, RateMeter, start_updater
 from .params import config_from_params
 from .taps import taps_msg
+
+
+#: columns of the driver's ``timing_log``
+TIMING_HEADER = "seq_id,stamp,received,publishing,published"
 
 
 @dataclass
@@ -121,6 +140,8 @@ class DriverConfig(RigConfig):
     expected_rate_hz: float = 0.0
     publish_tf: bool = True
     joint_name: str = ""
+    freeze_gc_after_frames: int = 30
+    timing_log: str = ""
 
     def __post_init__(self):
         super().__post_init__()
@@ -160,10 +181,19 @@ class DriverNode:
         self._source_offset = cfg.source_offset()
         self.dev = Devices(cfg)
         self.rate = RateMeter()
+        self.gc = GcPauses()
         self.seq_id = 0                  # the next capture's sequence id
         self._emit_lock = threading.Lock()   # acquisition thread and capture_once service
         self.temperature = math.nan
         self._last_stamp = None
+        self._timing = None
+        if cfg.timing_log:
+            try:
+                self._timing = open(cfg.timing_log, "a", buffering=1 << 16)
+            except OSError as e:
+                raise ConfigError(f"timing_log: cannot open {cfg.timing_log!r}: {e}") from e
+            if self._timing.tell() == 0:
+                self._timing.write(TIMING_HEADER + "\n")
         self.pub_taps = rospy.Publisher("taps", PolarTaps, queue_size=4, tcp_nodelay=True)
         self.pub_info = rospy.Publisher("camera_info", CameraInfo, queue_size=4)
         self.pub_joint = rospy.Publisher("joint_states", JointState, queue_size=10)
@@ -242,7 +272,15 @@ class DriverNode:
     def _emit(self, shot: Shot):
         with self._emit_lock:
             m = self.make_msg(shot)
+            t_pub = rospy.get_time()
             self.pub_taps.publish(m)
+            if self._timing is not None:
+                rx = getattr(shot.raw, "receive_times_s", None)
+                t_rx = (self._ros_time(float(np.max(rx))).to_sec() if rx is not None
+                        and len(rx) else math.nan)
+                self._timing.write(f"{m.seq_id},{m.header.stamp.to_sec():.6f},{t_rx:.6f},"
+                                   f"{t_pub:.6f},{rospy.get_time():.6f}\n")
+                self._timing.flush()
         self.pub_info.publish(m.camera_info)
         js = JointState()
         js.header = m.header
@@ -253,7 +291,17 @@ class DriverNode:
         self.pub_joint.publish(js)
         self.rate.tick()
         self._last_stamp = m.header.stamp
+        if self.rate.total == self.cfg.freeze_gc_after_frames:
+            self._freeze_gc()
         return m
+
+    def _freeze_gc(self) -> None:
+        import gc
+        t = time.monotonic()
+        gc.collect()
+        gc.freeze()
+        rospy.loginfo(f"driver_node: {gc.get_freeze_count()} start-up objects frozen out of "
+                      f"the garbage collector ({1000 * (time.monotonic() - t):.0f} ms)")
 
     # -- services ------------------------------------------------------------------------------
     def _srv_home(self, req):
@@ -408,6 +456,11 @@ class DriverNode:
         stat.add("rate [Hz]", f"{r:.2f}")
         stat.add("expected rate [Hz]", f"{exp:.2f}")
         stat.add("captures", str(self.rate.total))
+        import gc
+        stat.add("gc frozen objects", str(gc.get_freeze_count()))
+        stat.add("gc full collections", str(self.gc.count[2]))
+        stat.add("gc full collection max [ms]", f"{self.gc.max_ms[2]:.1f}")
+        stat.add("gc young collection max [ms]", f"{max(self.gc.max_ms[:2]):.1f}")
         stat.add("sequence id", str(self.seq_id))
         for k, v in self.dev.errors.snapshot().items():
             stat.add(f"errors: {k}", str(v))
@@ -459,6 +512,11 @@ class DriverNode:
     def shutdown(self) -> None:
         self._stop.set()
         self.acq.stop()
+        if self._timing is not None:
+            try:
+                self._timing.flush()
+            except ValueError:
+                pass
         with self.dev.lock:
             self.dev.close()
 

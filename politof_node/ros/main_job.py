@@ -89,6 +89,174 @@ def _unplug_stage(seconds: float) -> None:
     print(f"[main job] stage unplugged for {seconds:g} s: {r.message}", flush=True)
 
 
+def _descendants(pid: int) -> List[int]:
+    """``pid`` and every process below it (from /proc's parent links)."""
+    import os
+    kids: Dict[int, List[int]] = {}
+    for d in os.listdir("/proc"):
+        if d.isdigit():
+            try:
+                with open(f"/proc/{d}/stat") as f:
+                    st = f.read()
+                ppid = int(st[st.rindex(")") + 2:].split()[1])
+            except (OSError, ValueError):
+                continue
+            kids.setdefault(ppid, []).append(int(d))
+    out, todo = [], [pid]
+    while todo:
+        p = todo.pop()
+        out.append(p)
+        todo.extend(kids.get(p, []))
+    return out
+
+
+#: the processes of the system by a part of their command line (roslaunch's __name)
+NODE_NAMES = (("driver", "__name:=driver"), ("processing", "__name:=processing"),
+              ("cloud", "__name:=cloud"), ("rosbag record", "record"))
+
+
+def process_cpu_s(root_pids) -> Dict[str, float]:
+    """CPU time (user + system) [s] so far of the system's nodes below ``root_pids``, by
+    :data:`NODE_NAMES` (from /proc/<pid>/stat: every thread of the process, load-independent;
+    a process that ended is missing)."""
+    import os
+    tick = os.sysconf("SC_CLK_TCK")
+    out: Dict[str, float] = {}
+    for root in root_pids:
+        for p in _descendants(root):
+            try:
+                with open(f"/proc/{p}/cmdline", "rb") as f:
+                    cmd = f.read().replace(b"\0", b" ").decode(errors="replace")
+                with open(f"/proc/{p}/stat") as f:
+                    st = f.read()
+            except OSError:
+                continue
+            name = next((n for n, key in NODE_NAMES if key in cmd), None)
+            if name is None or (name == "rosbag record" and "rosbag" not in cmd):
+                continue
+            fields = st[st.rindex(")") + 2:].split()
+            out[name] = out.get(name, 0.0) + (int(fields[11]) + int(fields[12])) / tick
+    return out
+
+
+def _load_average() -> List[float]:
+    try:
+        return [float(x) for x in Path("/proc/loadavg").read_text().split()[:3]]
+    except OSError:
+        return []
+
+
+def _largest_stamp_gaps(timeline, n: int = 5):
+    """The ``n`` largest gaps between consecutive capture stamps of a timeline (arrival,
+    stamp, angle), in stamp order: (gap [ms], stamp [s], arrival before [s], arrival after
+    [s], angle before, angle after)."""
+    if len(timeline) < 2:
+        return []
+    tl = sorted(timeline, key=lambda x: x[1])
+    st = np.array([x[1] for x in tl])
+    d = np.diff(st)
+    idx = np.argsort(d)[::-1][:n]
+    return [(round(1000 * float(d[i]), 1), float(st[i]), tl[i][0], tl[i + 1][0], tl[i][2],
+             tl[i + 1][2]) for i in idx]
+
+
+#: the stages of a depth frame's way, from the processing node's timing_log and the
+#: listener's arrival: (name, from column, to column)
+GAP_STAGES = (("capture to last phase received (sensor read-out, emulated bridge, driver's "
+               "reads)", "stamp", "received"),
+              ("driver: received to taps published", "received", "drv_published"),
+              ("taps published to received (transport, rospy)", "drv_published", "callback"),
+              ("waiting for the worker", "callback", "worker"),
+              ("decode + compute", "worker", "computed"),
+              ("depth image built and published", "computed", "depth_published"),
+              ("published to received (transport, listener)", "depth_published", "arrival"))
+
+
+def read_timing_log(path: Path, driver_path: Optional[Path] = None) -> Dict[float, dict]:
+    """The processing node's ``timing_log`` by header stamp (rounded to the microsecond),
+    each row joined by seq_id with the driver's ``timing_log`` (its columns ``received`` and
+    ``drv_published``) when there is one."""
+    drv: Dict[int, dict] = {}
+    if driver_path is not None:
+        for r in _csv_rows(driver_path):
+            drv[int(r["seq_id"])] = r
+    rows: Dict[float, dict] = {}
+    for r in _csv_rows(path):
+        d = drv.get(int(r["seq_id"]))
+        if d is not None:
+            r["received"], r["drv_published"] = d["received"], d["published"]
+        rows[round(r["stamp"], 6)] = r
+    return rows
+
+
+def _csv_rows(path: Path) -> List[dict]:
+    """The rows of a timing CSV as floats (malformed and partial lines skipped)."""
+    rows: List[dict] = []
+    try:
+        lines = path.read_text().splitlines()
+    except OSError:
+        return rows
+    if not lines:
+        return rows
+    head = lines[0].split(",")
+    for ln in lines[1:]:
+        v = ln.split(",")
+        if len(v) != len(head):
+            continue
+        try:
+            rows.append({k: float(x) for k, x in zip(head, v)})
+        except ValueError:
+            continue
+    return rows
+
+
+def explain_gaps(gaps, timing: Dict[float, dict], arrivals: Dict[float, float],
+                 frame_period_s: float) -> List[dict]:
+    """Where each gap between arrivals began: for the frame after the gap, how much longer
+    than their medians (over every frame of the log) its stages took [ms], the largest of them
+    named as the cause, unless frame periods were missing between the capture stamps (frames
+    not captured, or dropped before depth), which then is the cause. ``gaps``: (gap [ms],
+    stamp before, stamp after, arrival after [s]); ``arrivals``: stamp (rounded to the
+    microsecond) -> arrival [s] of every depth frame."""
+    if not timing:
+        return []
+    rows = [dict(r, arrival=arrivals[k]) for k, r in timing.items() if k in arrivals]
+    if not rows:
+        return []
+    stages = [(n, a, b) for n, a, b in GAP_STAGES if a in rows[0] and b in rows[0]]
+    med = {name: float(np.nanmedian([r[b] - r[a] for r in rows if a in r and b in r]))
+           for name, a, b in stages}
+    out = []
+    for gap_ms, s_before, s_after, arr_after in gaps:
+        r = timing.get(round(s_after, 6))
+        stamp_gap_ms = 1000 * (s_after - s_before)
+        e = dict(gap_ms=gap_ms, stamp_gap_ms=round(stamp_gap_ms, 1),
+                 missing_frames=max(int(round(stamp_gap_ms / 1000 / frame_period_s)) - 1, 0))
+        if r is not None:
+            r = dict(r, arrival=arr_after)
+            e["excess_ms"] = {name: round(1000 * (r[b] - r[a] - med[name]), 1)
+                              for name, a, b in stages if a in r and b in r}
+            worst = max(e["excess_ms"], key=e["excess_ms"].get)
+            e["cause"] = f"{worst}: +{e['excess_ms'][worst]:.0f} ms"
+            rb = timing.get(round(s_before, 6))
+            if e["missing_frames"] and stamp_gap_ms >= 0.8 * gap_ms:
+                e["cause"] = f"{e['missing_frames']} frame periods missing between the stamps"
+                if rb is not None:
+                    # consecutive sequence ids: the driver never published the frames between
+                    # (the sensor's stream or the bridge's FIFO lost them); a jump: the driver
+                    # published them and the processing node dropped them (newest wins)
+                    skipped = int(r["seq_id"] - rb["seq_id"]) - 1
+                    e["skipped_seq_ids"] = skipped
+                    e["cause"] += (f": {skipped} taps published by the driver, dropped by "
+                                   "the processing node (newest frame wins)" if skipped > 0
+                                   else ": never published by the driver (not captured, or "
+                                        "lost between sensor and driver)")
+        else:
+            e["cause"] = "frame not in the timing log"
+        out.append(e)
+    return out
+
+
 def _largest_gaps(timeline, n: int = 5):
     """The ``n`` largest gaps between consecutive arrivals of a timeline (arrival, stamp,
     angle): (gap [ms], arrival [s], angle before, angle after)."""
@@ -333,6 +501,14 @@ def run(args) -> dict:
                 f"{f:.1f}" for f in args.frequencies) + "]")
         if open_scene:
             extra["calibration"] = str(_open_calibration(out))
+        timing_csv = out / "timing.csv"
+        if timing_csv.exists():
+            timing_csv.unlink()
+        extra["timing_log"] = str(timing_csv)
+        driver_csv = out / "driver_timing.csv"
+        if driver_csv.exists():
+            driver_csv.unlink()
+        extra["driver_timing_log"] = str(driver_csv)
         system = h.Launch(master, "sim.launch", ns="camera", scene=args.scene, fog=args.fog,
                           binning=args.binning, mode=args.mode, method=args.method,
                           parallel_every_s=args.parallel_every_s,
@@ -346,7 +522,12 @@ def run(args) -> dict:
             if time.monotonic() > deadline or not system.alive():
                 raise RuntimeError("no depth from sim.launch:\n" + system.output()[-3000:])
             time.sleep(0.2)
+        import gc
+        gc.collect()
+        gc.freeze()                 # the listener's start-up objects: no long full collections
         t0 = time.time()
+        roots = [L.proc.pid for L in launches if L.proc is not None]
+        cpu0, pc0 = process_cpu_s(roots), time.process_time()
         print(f"[main job] running for {args.seconds:g} s"
               + (f" (recording {bag.name})" if args.record else " (not recording)") + " ...",
               flush=True)
@@ -369,6 +550,10 @@ def run(args) -> dict:
             time.sleep(0.5)
         res["stage_diagnostics"] = stage_diag[::4]
         t1 = time.time()
+        cpu1, pc1 = process_cpu_s(roots), time.process_time()
+        res["load_average"] = _load_average()
+        res["cpu_s"] = {k: cpu1[k] - cpu0[k] for k in cpu1 if k in cpu0}
+        res["cpu_s"]["main job (listeners, scoring)"] = pc1 - pc0
         if rv is not None:
             try:
                 rv.wait(max(5.0, 40 - args.seconds))
@@ -392,6 +577,24 @@ def run(args) -> dict:
         res["timeline"] = [(round(t - t0, 4), round(s - s0, 4),
                             round(angles.get(s, float("nan")), 2)) for s, t in pairs]
         res["largest_gaps"] = _largest_gaps(res["timeline"])
+        res["largest_stamp_gaps"] = _largest_stamp_gaps(res["timeline"])
+        # the ten largest arrival gaps, explained from the processing node's timing log
+        by_arr = sorted(pairs, key=lambda x: x[1])
+        d_arr = np.diff([t for _, t in by_arr])
+        big = [(round(1000 * float(d_arr[i]), 1), by_arr[i][0], by_arr[i + 1][0],
+                by_arr[i + 1][1]) for i in np.argsort(d_arr)[::-1][:10]] if len(d_arr) else []
+        timing = read_timing_log(timing_csv, driver_csv)
+        arrivals = {round(s_, 6): t for s_, t in pairs}
+        res["gap_causes"] = [dict(e, at_s=round(b[3] - t0, 2)) for e, b in
+                             zip(explain_gaps(big, timing, arrivals, 1 / 30.0), big)]
+        try:
+            res["taps_rate_hz"] = float(next(v["rate [Hz]"] for n, v in diags.items()
+                                             if "driver: capture" in n))
+        except (StopIteration, KeyError, ValueError):
+            res["taps_rate_hz"] = float("nan")
+        res["cpu_ms_per_depth_frame"] = {k: 1000 * v / max(len(st), 1)
+                                         for k, v in res["cpu_s"].items()}
+        res["cpu_share_of_a_core"] = {k: v / max(t1 - t0, 1e-9) for k, v in res["cpu_s"].items()}
     finally:
         for L in reversed(launches):
             L.stop()
@@ -552,6 +755,44 @@ def _range_lines(r: dict) -> List[str]:
     return lines + [""]
 
 
+def _gap_cause_lines(res: dict) -> List[str]:
+    """The summary's table of the largest arrival gaps and where each began."""
+    gc_ = res.get("gap_causes")
+    if not gc_:
+        return []
+    lines = ["The ten largest gaps on arrival and where they began (the frame after the gap: "
+             "each stage's time over its median [ms], from the processing node's timing_log "
+             "and the listener's arrival):", "",
+             "| at [s] | gap [ms] | stamp gap [ms] | " + " | ".join(
+                 n.split(" (")[0] for n, _, _ in GAP_STAGES) + " | cause |",
+             "|---" * (4 + len(GAP_STAGES)) + "|"]
+    for e in gc_:
+        ex = e.get("excess_ms", {})
+        lines.append(f"| {e['at_s']:.1f} | {e['gap_ms']:.0f} | {e['stamp_gap_ms']:.0f} | "
+                     + " | ".join(f"{ex[n]:.0f}" if n in ex else "" for n, _, _ in GAP_STAGES)
+                     + f" | {e['cause']} |")
+    return lines + [""]
+
+
+def _cpu_lines(res: dict) -> List[str]:
+    """The summary's CPU table: each process's CPU time over the run (from /proc, so
+    independent of the load), per depth frame and as a share of one core."""
+    cpu = res.get("cpu_s")
+    if not cpu:
+        return []
+    n = max(res.get("depth_frames_in_run", 0), 1)
+    taps_hz = res.get("taps_rate_hz")
+    lines = [f"CPU per process over the run (user + system, /proc/<pid>/stat; load average "
+             f"{' / '.join(f'{x:.2f}' for x in res.get('load_average', []))} at the end):", "",
+             "| process | CPU [s] | per depth frame [ms] | share of a core |", "|---|---|---|---|"]
+    for k, v in cpu.items():
+        lines.append(f"| {k} | {v:.1f} | {1000 * v / n:.1f} | {100 * v / res['seconds']:.0f} % |")
+    if "driver" in cpu and taps_hz:
+        lines += ["", f"Driver CPU per taps message (frame): "
+                      f"{1000 * cpu['driver'] / (taps_hz * res['seconds']):.1f} ms."]
+    return lines + [""]
+
+
 def summary_markdown(res: dict) -> str:
     d = res.get("diagnostics", {})
 
@@ -572,7 +813,13 @@ def summary_markdown(res: dict) -> str:
              f"{res['longest_stamp_gap_ms']:.0f} ms between capture stamps",
              "- largest gaps on arrival [ms] (at [s], polarizer angle before -> after): "
              + ", ".join(f"{g:.0f} ({t:.1f} s, {a:.1f} -> {b:.1f})"
-                         for g, t, a, b in res.get("largest_gaps", [])), "",
+                         for g, t, a, b in res.get("largest_gaps", [])),
+             "- largest gaps between capture stamps [ms] (at stamp [s] from the first; "
+             "arrivals before and after [s]; angle before -> after): "
+             + ", ".join(f"{g:.0f} ({s_:.2f} s; {ta:.2f}, {tb:.2f} s; {a:.1f} -> {b:.1f})"
+                         for g, s_, ta, tb, a, b in res.get("largest_stamp_gaps", [])), "",
+             *_gap_cause_lines(res),
+             *_cpu_lines(res),
              "Accuracy by the polarizer angle of the frame (joint_states of its capture):", "",
              "| angle | depth frames | scored | RMSE [cm] | rel. error | coverage |",
              "|---|---|---|---|---|---|"]

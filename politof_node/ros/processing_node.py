@@ -75,6 +75,17 @@ Parameters (private, ``~name``):
                                          later full collection walks only what came after
                                          instead of pausing every thread for ~100 ms.
                                          0: never
+  ``warm_up`` (bool, true)               before subscribing: run a throwaway core of the same
+                                         method on a small synthetic pair, a cross and a
+                                         moving frame at 45 deg, and build every output
+                                         message, so that the numba kernels and the
+                                         estimator's tables are loaded then (about 0.4 s of
+                                         CPU) and not when the first state arrives with the
+                                         stream running (a ~1 s stall, the start-up's frames
+                                         dropped); then one full garbage collection and
+                                         ``gc.freeze()`` of what start-up made (instead of
+                                         the one of ``freeze_gc_after_frames``, which would
+                                         stall the stream right after its first state)
   ``timing_log`` (str, '')               append one CSV line per published cross frame to
                                          this file: its timeline on the ROS clock
                                          (:data:`TIMING_HEADER`); bench/bench_ros.py reads it
@@ -136,7 +147,7 @@ from ..config import (ConfigError, from_dict, load_calibration, load_settings, t
 from ..config import Calibration, Settings
 from ..units import sigma_per_m_from_per_rad
 from .diagnostics import OK, WARN, Counts, GcPauses, RateMeter, Window, start_updater
-from ..stream import CrossOutput, ProcessingCore, StateOutput
+from ..stream import IMAGE_OUTPUTS, CrossOutput, ProcessingCore, StateOutput, warm_up_frames
 
 
 @dataclass
@@ -166,6 +177,7 @@ class ProcessingNodeConfig:
     fast_receive: bool = True
     timing_log: str = ""
     freeze_gc_after_frames: int = 30
+    warm_up: bool = True
 
 
 #: columns of ``timing_log`` [s]: the output's header stamp; then, for the message that
@@ -232,6 +244,7 @@ class ProcessingNode:
             if self._timing.tell() == 0:
                 self._timing.write(TIMING_HEADER + "\n")
         self._frames = 0
+        self._warmed_up = False          # the warm-up froze the start-up's objects
         self._pending_freeze = False
         self._robust_summary = _robust_summary(self.core)
 
@@ -267,6 +280,8 @@ class ProcessingNode:
         if cfg.publish_thread:
             threading.Thread(target=self._publish_loop, name="publishing", daemon=True).start()
         self._diag_thread = start_updater(self.updater, self._stop)
+        if cfg.warm_up:
+            self._warm_up(settings)
         from .conversions import RECV_BUFF_SIZE
         self.sub = rospy.Subscriber("taps", PolarTaps, self._on_taps,
                                     queue_size=cfg.queue_size, buff_size=RECV_BUFF_SIZE,
@@ -398,10 +413,36 @@ class ProcessingNode:
             elif outs:
                 self._publish_all(msg.seq_id, t0, outs, times)
             self._frames += 1
-            if self._frames == self.cfg.freeze_gc_after_frames:
+            if self._frames == self.cfg.freeze_gc_after_frames and not self._warmed_up:
                 self._pending_freeze = True
             if self._pending_freeze and self.core.state is not None:
                 self._freeze_gc()
+
+    def _warm_up(self, settings: Settings) -> None:
+        """Load what the first state and its frames need (see ``warm_up``) before any frame
+        comes; a failure is logged, never fatal (the stream then pays at its first state)."""
+        import gc
+        import rospy
+        t, c = time.monotonic(), time.process_time()
+        try:
+            core = self._new_core(self.cfg.method, settings)
+            wants = set(IMAGE_OUTPUTS) | {"depth", "amplitude", "dehazed"}
+            for f in warm_up_frames(settings):
+                for o in core.process(f, wants):
+                    if isinstance(o, CrossOutput):
+                        _warm_up_messages(o, self._xn)
+            self._xn_cache = None
+        except Exception as e:  # best effort: the node works without it
+            rospy.logwarn(f"processing_node: warm-up failed ({type(e).__name__}: {e}); the "
+                          "first state will stall the stream while the kernels load")
+            return
+        gc.collect()
+        gc.freeze()
+        self._warmed_up = True
+        rospy.loginfo(f"processing_node: warmed up in {1000 * (time.process_time() - c):.0f} "
+                      f"ms of CPU ({1000 * (time.monotonic() - t):.0f} ms), "
+                      f"{gc.get_freeze_count()} start-up objects frozen out of the garbage "
+                      "collector")
 
     def _freeze_gc(self) -> None:
         import gc
@@ -638,6 +679,29 @@ class ProcessingNode:
         if self._state_executor is not None:
             self._state_executor.shutdown(wait=False)
         self.gc.close()
+
+
+def _warm_up_messages(o: CrossOutput, xn) -> None:
+    """Build and serialize (then drop) every message of a cross output, as publishing
+    would."""
+    from io import BytesIO
+    from std_msgs.msg import Header
+    from ..units import depth_m_to_mm_u16
+    from .conversions import depth_cloud_msg, image_msg
+    im, h = o.images, Header()
+    msgs = []
+    if "depth" in im:
+        msgs += [image_msg(im["depth"], "32FC1", h),
+                 image_msg(depth_m_to_mm_u16(im["depth"]), "16UC1", h)]
+        xz, yz = xn(o.geometry)
+        msgs.append(depth_cloud_msg(im["depth"], xz, yz, im.get("amplitude"), h))
+    for key, enc in (("amplitude", "32FC1"), ("confidence", "32FC1"),
+                     ("backscatter_amplitude", "32FC1"), ("backscatter_phase", "32FC1"),
+                     ("flags", "mono8")):
+        if key in im:
+            msgs.append(image_msg(im[key], enc, h))
+    for m in msgs:
+        m.serialize(BytesIO())
 
 
 def _robust_summary(core: ProcessingCore) -> str:
