@@ -66,7 +66,8 @@
   <arg name="refit_every_s" default="5.0"/>
   <arg name="max_state_age_s" default="60.0"/>
   <!-- processing: a CSV line per published frame with its timeline (processing_node's
-       timing_log; the main job reads it to tell where a gap between depth frames began) -->
+       timing_log; the main job reads it to tell where a gap between depth frames began);
+       '' keeps the one of processing_node_config -->
   <arg name="timing_log" default=""/>
   <!-- driver: a CSV line per published capture (driver_node's timing_log) -->
   <arg name="driver_timing_log" default=""/>
@@ -140,7 +141,8 @@
       <param name="binning" value="$(arg binning)"/>
       <param name="rate_hz" value="$(arg rate_hz)"/>
       <param name="allow_register_writes" value="$(arg allow_register_writes)"/>
-      <param name="timing_log" value="$(arg driver_timing_log)"/>
+      <param if="$(eval arg('driver_timing_log') != '')" name="timing_log"
+             value="$(arg driver_timing_log)"/>
     </node>
 
     <!-- clear_params: a new launch starts from these values, not from those tuned live
@@ -156,7 +158,8 @@
       <param name="fit_window_s" value="$(arg fit_window_s)"/>
       <param name="refit_every_s" value="$(arg refit_every_s)"/>
       <param name="max_state_age_s" value="$(arg max_state_age_s)"/>
-      <param name="timing_log" value="$(arg timing_log)"/>
+      <param if="$(eval arg('timing_log') != '')" name="timing_log"
+             value="$(arg timing_log)"/>
     </node>
 
     <!-- cloud_node reads depth/points and writes points_filtered (both relative) -->
