@@ -855,6 +855,11 @@ def summary_markdown(res: dict) -> str:
               f"- processing latency (stamp to published) p50 "
               f"{diag('processing: processing', 'latency p50 [ms]')} ms, p99 "
               f"{diag('processing: processing', 'latency p99 [ms]')} ms",
+              f"- taps dropped by the processing node (newest frame wins): "
+              f"{diag('processing: processing', 'dropped cross')} cross, "
+              f"{diag('processing: processing', 'dropped parallel')} parallel; lost before "
+              f"it (gaps in the driver's seq_id): "
+              f"{diag('processing: processing', 'lost before the node (seq_id gaps)')}",
               f"- processing time per frame p50 "
               f"{diag('processing: processing', 'processing p50 [ms]')} ms",
               f"- malformed messages: {diag('malformed messages', 'total')}", "",

@@ -126,7 +126,9 @@ frame id):
                                          received) and latency (stamp -> outputs
                                          published), processing time by stage, dropped
                                          frames, state, garbage-collector pauses,
-                                         malformed messages by reason; for a
+                                         malformed messages by reason, taps lost
+                                         before the node (gaps in the driver's seq_id:
+                                         rospy's queues drop the oldest when full); for a
                                          multi-frequency method the share of pixels
                                          whose unwrapping was ambiguous
 """
@@ -228,6 +230,8 @@ class ProcessingNode:
         self.malformed = Counts(REASONS + ("processing_error",))
         self.rate_in = RateMeter()
         self.rate_depth = RateMeter()
+        self._last_seq: Optional[int] = None
+        self.lost_upstream = 0           # taps messages lost before the callback (seq_id gaps)
         self.latency = Window()          # header stamp -> outputs published [s]
         self.latency_in = Window()       # header stamp -> taps in the callback [s]
         self.proc_time = Window()        # decode + process + publish [s]
@@ -343,6 +347,13 @@ class ProcessingNode:
         import rospy
         from .taps import classify, polarizer_angle
         self.rate_in.tick()
+        # the driver numbers its messages one by one: a jump is messages lost before this
+        # node (rospy's publisher and subscriber queues drop the oldest when they are full,
+        # without a word); a step back is a new driver or a bag played again
+        seq = int(msg.seq_id)
+        if self._last_seq is not None and seq > self._last_seq + 1:
+            self.lost_upstream += seq - self._last_seq - 1
+        self._last_seq = seq
         self.latency_in.add((rospy.Time.now() - msg.header.stamp).to_sec())
         kind = classify(msg, self.cfg.angle_tolerance_deg, self.cfg.any_angle)
         if kind is None:
@@ -616,6 +627,7 @@ class ProcessingNode:
         for kind in ("parallel", "cross"):
             n = sum(v for k, v in self.slots.dropped.items() if k.split("@")[0] == kind)
             stat.add(f"dropped {kind}", str(n))
+        stat.add("lost before the node (seq_id gaps)", str(self.lost_upstream))
         if self.ambiguous_fraction is not None:
             stat.add("ambiguous unwrap share", f"{self.ambiguous_fraction:.4f}")
         for k, v in self.core.counts.items():

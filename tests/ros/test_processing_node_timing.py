@@ -56,3 +56,39 @@ def test_timing_log_and_gc_freeze(master, tmp_path):
     assert np.all(np.diff(rows[:, 1:], axis=1) >= 0), rows
     stamps = {m.header.stamp.to_sec() for m in depth.msgs}
     assert {round(s, 6) for s in rows[:, 1]} == {round(s, 6) for s in stamps}
+
+
+def test_warm_up_before_subscribing_and_lost_taps_counted(master):
+    """The node warms up (and freezes the garbage collector) before it subscribes, so the
+    freeze is there before any frame; taps whose seq_id skips numbers are counted as lost
+    before the node (rospy's queues drop without a word)."""
+    cap = World.from_params(scene=0, fog="thick", width=64, height=48, seed=2).capture()
+    depth = Collector(f"/{NS}/depth/image", Image, keep=50)
+    diag = Collector("/diagnostics", DiagnosticArray, keep=200,
+                     predicate=lambda m: any(f"{NS}/processing" in s.name for s in m.status))
+    with Launch(master, "politof.launch", ns=NS, driver="false", cloud="false") as launch:
+        pub = rospy.Publisher(f"/{NS}/taps", PolarTaps, queue_size=50)
+        assert wait_connections(pub, 1, 60), launch.output()[-2000:]
+
+        def has(key, test):
+            def fn(m):
+                v = diagnostic_values(m, f"{NS}/processing: processing")
+                return v is not None and key in v and test(v[key])
+            return diag.wait_for(fn, timeout=15) is not None
+        assert has("gc frozen objects", lambda v: int(v) > 0)       # before any taps came
+        assert "warmed up in" in launch.output()
+        t0 = rospy.Time.now()
+        # seq ids 0, 1 then 5, 6, 7, 8: three lost between them
+        for k, seq in enumerate((0, 4, 7)):
+            for m in capture_msgs(cap, t0 + rospy.Duration(0.5 * k), seq_id=seq):
+                m.header.stamp = rospy.Time.now()
+                if seq == 4:
+                    m.seq_id += 1
+                pub.publish(m)
+                time.sleep(0.2)
+        assert len(depth.wait(2, 30)) >= 2, launch.output()[-3000:]
+        assert has("lost before the node (seq_id gaps)", lambda v: v == "3"), \
+            launch.output()[-2000:]
+    seen = {v.get("lost before the node (seq_id gaps)") for v in (
+        diagnostic_values(m, f"{NS}/processing: processing") for m in diag.msgs) if v}
+    assert seen <= {"0", "3"}, seen
