@@ -17,6 +17,12 @@ Parameters (private, ``~name``):
   ``min_points`` (int, 10)               fewer finite points: publish the cloud unfiltered
   ``fast_receive`` (bool, true)          read each cloud with one socket read
                                          (politof_node.ros.socket_patch)
+  ``omp_threads`` (int, 1)               threads of open3d's OpenMP loops (``OMP_NUM_THREADS``,
+                                         set before open3d is imported, unless the
+                                         environment sets it): one keeps the filter on one
+                                         core, so that its bursts (and OpenMP's spinning
+                                         waits) never take every core from the depth path;
+                                         0: open3d's default, every core
   ``nice`` (int, 10)                     added to the node's scheduling niceness at start
                                          (``os.nice``): on a machine with few cores the
                                          filter, which runs as often as the CPU lets it
@@ -59,6 +65,7 @@ class CloudNodeConfig:
     normal_max_neighbors: int = 30
     min_points: int = 10
     fast_receive: bool = True
+    omp_threads: int = 1
     nice: int = 10
 
 
@@ -222,8 +229,10 @@ def main(argv=None) -> int:
     if cfg.fast_receive:
         from . import socket_patch
         socket_patch.install()
+    import os
+    if cfg.omp_threads > 0:
+        os.environ.setdefault("OMP_NUM_THREADS", str(int(cfg.omp_threads)))
     if cfg.nice:
-        import os
         try:
             os.nice(int(cfg.nice))
         except OSError as e:
