@@ -9,7 +9,7 @@ polarized_smoothing_px: 5     # box smoothing of the state's polarized part [px]
                               # (fit_window_s, refit_every_s, max_state_age_s: the launch files)
 max_pair_gap_s: 60.0          # parallel and cross frames further apart are not paired [s]
 publish_without_state: false  # plain cross depth before the first parallel frame
-state_lag_s: 0.1              # a new state (computed in the background) is used for frames
+state_lag_s: 1.0              # a new state (computed in the background) is used for frames
                               # stamped this long after its pair; 0: in line [s]
 expected_rate_hz: 0.0         # depth rate the diagnostics check against (0: no check)
 max_latency_s: 0.05           # diagnostics WARN above this p99 stamp-to-publish time [s]

@@ -10,8 +10,12 @@ coming with their interpolated angles) with a parallel refresh every 30 s; ``--m
 turns the stage without stopping and refits the state from the angles seen.
 
 - ``summary.md`` / ``summary.json``: the depth rate and the longest gap between consecutive
-  depth frames (on arrival and by header stamp), depth accuracy of the live depth against the
-  simulator's ground truth split by the polarizer angle of each frame (from the driver's
+  depth frames (on arrival and by header stamp, the largest of each listed), where each of
+  the ten largest arrival gaps began (the driver's and the processing node's ``timing_log``,
+  ``timing.csv`` and ``driver_timing.csv`` in ``--out``, joined by seq_id: the stage that
+  took longest over its median, or where missing frames were lost), each node's CPU time
+  (``/proc/<pid>/stat``) per depth frame with the load average, depth accuracy of the live
+  depth against the simulator's ground truth split by the polarizer angle of each frame (from the driver's
   joint_states, which carry each capture's header) and by whether the stage was moving, and
   overall (RMSE, relative error, coverage; median over the sampled frames),
   next to the core evaluation of the same world (``run_method`` on a capture of it: the

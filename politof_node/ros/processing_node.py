@@ -46,7 +46,7 @@ Parameters (private, ``~name``):
                                          not paired
   ``publish_without_state`` (bool, false) publish plain cross-polarized depth before the
                                          first parallel frame (default: wait for it)
-  ``state_lag_s`` (float, 0.1)            a new scattering state is computed in a background
+  ``state_lag_s`` (float, 1.0)            a new scattering state is computed in a background
                                          thread and used for the cross frames stamped at
                                          least this long after its pair (earlier ones keep
                                          the previous state); the rule depends on stamps
@@ -170,7 +170,7 @@ class ProcessingNodeConfig:
     max_state_age_s: float = 60.0
     max_pair_gap_s: float = 60.0
     publish_without_state: bool = False
-    state_lag_s: float = 0.1
+    state_lag_s: float = 1.0
     expected_rate_hz: float = 0.0
     max_latency_s: float = 0.05
     queue_size: int = 4

@@ -30,7 +30,7 @@ def test_processing_yaml_keys_are_node_parameters():
     known = {f.name for f in dataclasses.fields(ProcessingNodeConfig)}
     ours = {k.rsplit("/", 1)[1] for k in params if k.startswith("/camera/processing/")}
     assert ours and ours <= known, ours - known
-    assert params["/camera/processing/state_lag_s"] == 0.1
+    assert params["/camera/processing/state_lag_s"] == 1.0
 
 
 def _respawn(launch, *args):
