@@ -591,11 +591,11 @@ def run(args) -> dict:
         arrivals = {round(s_, 6): t for s_, t in pairs}
         res["gap_causes"] = [dict(e, at_s=round(b[3] - t0, 2)) for e, b in
                              zip(explain_gaps(big, timing, arrivals, 1 / 30.0), big)]
-        try:
-            res["taps_rate_hz"] = float(next(v["rate [Hz]"] for n, v in diags.items()
-                                             if "driver: capture" in n))
-        except (StopIteration, KeyError, ValueError):
-            res["taps_rate_hz"] = float("nan")
+        # taps published in the run, from the driver's timing log (its diagnostics' rate is
+        # of the last seconds only)
+        n_taps = sum(1 for r in _csv_rows(driver_csv) if t0 <= r["publishing"] <= t1)
+        res["taps_in_run"] = n_taps
+        res["taps_rate_hz"] = n_taps / max(t1 - t0, 1e-9)
         res["cpu_ms_per_depth_frame"] = {k: 1000 * v / max(len(st), 1)
                                          for k, v in res["cpu_s"].items()}
         res["cpu_share_of_a_core"] = {k: v / max(t1 - t0, 1e-9) for k, v in res["cpu_s"].items()}
@@ -793,7 +793,8 @@ def _cpu_lines(res: dict) -> List[str]:
         lines.append(f"| {k} | {v:.1f} | {1000 * v / n:.1f} | {100 * v / res['seconds']:.0f} % |")
     if "driver" in cpu and taps_hz:
         lines += ["", f"Driver CPU per taps message (frame): "
-                      f"{1000 * cpu['driver'] / (taps_hz * res['seconds']):.1f} ms."]
+                      f"{1000 * cpu['driver'] / (taps_hz * res['seconds']):.1f} ms "
+                      f"({taps_hz:.2f} Hz of taps over the run)."]
     return lines + [""]
 
 
