@@ -44,11 +44,12 @@ def diag_history(c, part, since=0.0):
     return out
 
 
-def test_sweep_mode_gives_depth_during_every_move(master):
+def test_sweep_mode_gives_depth_during_every_move(master, tmp_path):
     ns = "blind_sweep"
     c = collectors(ns)
+    drv_log = tmp_path / "driver_timing.csv"
     with Launch(master, "sim.launch", ns=ns, binning=4, mode="sweep", time_scale=2,
-                fit_window_s=6.0, cloud="false") as launch:
+                fit_window_s=6.0, cloud="false", driver_timing_log=str(drv_log)) as launch:
         # the first state comes from the fit over the first legs of the sweep
         first = c["state"].wait(1, 120)
         assert first, launch.output()[-3000:]
@@ -71,6 +72,17 @@ def test_sweep_mode_gives_depth_during_every_move(master):
     assert got >= 0.8 * len(moving), (got, len(moving))
     lv = [d for d in diag_history(c, f"{ns}/processing: scattering state")][-1]
     assert lv["last depth descattered"] == "True", lv
+    # the driver's timing log: a line per published capture, numbered one by one, each
+    # capture's times in order (read-out start, data in, handed to rospy, returned)
+    from politof_node.ros.driver_node import TIMING_HEADER
+    lines = drv_log.read_text().splitlines()
+    assert lines[0] == TIMING_HEADER
+    rows = np.array([[float(x) for x in ln.split(",")] for ln in lines[1:]])
+    assert np.all(np.diff(rows[:, 0]) == 1)
+    assert np.all(np.diff(rows[:, 1:], axis=1) >= 0), rows[np.any(np.diff(rows[:, 1:],
+                                                                        axis=1) < 0, axis=1)]
+    logged = {int(r[0]): r[1] for r in rows}
+    assert all(abs(logged[m.seq_id] - m.header.stamp.to_sec()) < 1e-5 for m in taps)
     close(c)
 
 
