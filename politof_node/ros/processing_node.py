@@ -46,7 +46,7 @@ Parameters (private, ``~name``):
                                          not paired
   ``publish_without_state`` (bool, false) publish plain cross-polarized depth before the
                                          first parallel frame (default: wait for it)
-  ``state_lag_s`` (float, 0.1)            a new scattering state is computed in a background
+  ``state_lag_s`` (float, 1.0)            a new scattering state is computed in a background
                                          thread and used for the cross frames stamped at
                                          least this long after its pair (earlier ones keep
                                          the previous state); the rule depends on stamps
@@ -75,6 +75,17 @@ Parameters (private, ``~name``):
                                          later full collection walks only what came after
                                          instead of pausing every thread for ~100 ms.
                                          0: never
+  ``warm_up`` (bool, true)               before subscribing: run a throwaway core of the same
+                                         method on a small synthetic pair, a cross and a
+                                         moving frame at 45 deg, and build every output
+                                         message, so that the numba kernels and the
+                                         estimator's tables are loaded then (about 0.4 s of
+                                         CPU) and not when the first state arrives with the
+                                         stream running (a ~1 s stall, the start-up's frames
+                                         dropped); then one full garbage collection and
+                                         ``gc.freeze()`` of what start-up made (instead of
+                                         the one of ``freeze_gc_after_frames``, which would
+                                         stall the stream right after its first state)
   ``timing_log`` (str, '')               append one CSV line per published cross frame to
                                          this file: its timeline on the ROS clock
                                          (:data:`TIMING_HEADER`); bench/bench_ros.py reads it
@@ -115,7 +126,9 @@ frame id):
                                          received) and latency (stamp -> outputs
                                          published), processing time by stage, dropped
                                          frames, state, garbage-collector pauses,
-                                         malformed messages by reason; for a
+                                         malformed messages by reason, taps lost
+                                         before the node (gaps in the driver's seq_id:
+                                         rospy's queues drop the oldest when full); for a
                                          multi-frequency method the share of pixels
                                          whose unwrapping was ambiguous
 """
@@ -136,7 +149,7 @@ from ..config import (ConfigError, from_dict, load_calibration, load_settings, t
 from ..config import Calibration, Settings
 from ..units import sigma_per_m_from_per_rad
 from .diagnostics import OK, WARN, Counts, GcPauses, RateMeter, Window, start_updater
-from ..stream import CrossOutput, ProcessingCore, StateOutput
+from ..stream import IMAGE_OUTPUTS, CrossOutput, ProcessingCore, StateOutput, warm_up_frames
 
 
 @dataclass
@@ -157,7 +170,7 @@ class ProcessingNodeConfig:
     max_state_age_s: float = 60.0
     max_pair_gap_s: float = 60.0
     publish_without_state: bool = False
-    state_lag_s: float = 0.1
+    state_lag_s: float = 1.0
     expected_rate_hz: float = 0.0
     max_latency_s: float = 0.05
     queue_size: int = 4
@@ -166,6 +179,7 @@ class ProcessingNodeConfig:
     fast_receive: bool = True
     timing_log: str = ""
     freeze_gc_after_frames: int = 30
+    warm_up: bool = True
 
 
 #: columns of ``timing_log`` [s]: the output's header stamp; then, for the message that
@@ -216,6 +230,8 @@ class ProcessingNode:
         self.malformed = Counts(REASONS + ("processing_error",))
         self.rate_in = RateMeter()
         self.rate_depth = RateMeter()
+        self._last_seq: Optional[int] = None
+        self.lost_upstream = 0           # taps messages lost before the callback (seq_id gaps)
         self.latency = Window()          # header stamp -> outputs published [s]
         self.latency_in = Window()       # header stamp -> taps in the callback [s]
         self.proc_time = Window()        # decode + process + publish [s]
@@ -232,6 +248,7 @@ class ProcessingNode:
             if self._timing.tell() == 0:
                 self._timing.write(TIMING_HEADER + "\n")
         self._frames = 0
+        self._warmed_up = False          # the warm-up froze the start-up's objects
         self._pending_freeze = False
         self._robust_summary = _robust_summary(self.core)
 
@@ -267,6 +284,8 @@ class ProcessingNode:
         if cfg.publish_thread:
             threading.Thread(target=self._publish_loop, name="publishing", daemon=True).start()
         self._diag_thread = start_updater(self.updater, self._stop)
+        if cfg.warm_up:
+            self._warm_up(settings)
         from .conversions import RECV_BUFF_SIZE
         self.sub = rospy.Subscriber("taps", PolarTaps, self._on_taps,
                                     queue_size=cfg.queue_size, buff_size=RECV_BUFF_SIZE,
@@ -328,6 +347,13 @@ class ProcessingNode:
         import rospy
         from .taps import classify, polarizer_angle
         self.rate_in.tick()
+        # the driver numbers its messages one by one: a jump is messages lost before this
+        # node (rospy's publisher and subscriber queues drop the oldest when they are full,
+        # without a word); a step back is a new driver or a bag played again
+        seq = int(msg.seq_id)
+        if self._last_seq is not None and seq > self._last_seq + 1:
+            self.lost_upstream += seq - self._last_seq - 1
+        self._last_seq = seq
         self.latency_in.add((rospy.Time.now() - msg.header.stamp).to_sec())
         kind = classify(msg, self.cfg.angle_tolerance_deg, self.cfg.any_angle)
         if kind is None:
@@ -398,10 +424,36 @@ class ProcessingNode:
             elif outs:
                 self._publish_all(msg.seq_id, t0, outs, times)
             self._frames += 1
-            if self._frames == self.cfg.freeze_gc_after_frames:
+            if self._frames == self.cfg.freeze_gc_after_frames and not self._warmed_up:
                 self._pending_freeze = True
             if self._pending_freeze and self.core.state is not None:
                 self._freeze_gc()
+
+    def _warm_up(self, settings: Settings) -> None:
+        """Load what the first state and its frames need (see ``warm_up``) before any frame
+        comes; a failure is logged, never fatal (the stream then pays at its first state)."""
+        import gc
+        import rospy
+        t, c = time.monotonic(), time.process_time()
+        try:
+            core = self._new_core(self.cfg.method, settings)
+            wants = set(IMAGE_OUTPUTS) | {"depth", "amplitude", "dehazed"}
+            for f in warm_up_frames(settings):
+                for o in core.process(f, wants):
+                    if isinstance(o, CrossOutput):
+                        _warm_up_messages(o, self._xn)
+            self._xn_cache = None
+        except Exception as e:  # best effort: the node works without it
+            rospy.logwarn(f"processing_node: warm-up failed ({type(e).__name__}: {e}); the "
+                          "first state will stall the stream while the kernels load")
+            return
+        gc.collect()
+        gc.freeze()
+        self._warmed_up = True
+        rospy.loginfo(f"processing_node: warmed up in {1000 * (time.process_time() - c):.0f} "
+                      f"ms of CPU ({1000 * (time.monotonic() - t):.0f} ms), "
+                      f"{gc.get_freeze_count()} start-up objects frozen out of the garbage "
+                      "collector")
 
     def _freeze_gc(self) -> None:
         import gc
@@ -575,6 +627,7 @@ class ProcessingNode:
         for kind in ("parallel", "cross"):
             n = sum(v for k, v in self.slots.dropped.items() if k.split("@")[0] == kind)
             stat.add(f"dropped {kind}", str(n))
+        stat.add("lost before the node (seq_id gaps)", str(self.lost_upstream))
         if self.ambiguous_fraction is not None:
             stat.add("ambiguous unwrap share", f"{self.ambiguous_fraction:.4f}")
         for k, v in self.core.counts.items():
@@ -638,6 +691,29 @@ class ProcessingNode:
         if self._state_executor is not None:
             self._state_executor.shutdown(wait=False)
         self.gc.close()
+
+
+def _warm_up_messages(o: CrossOutput, xn) -> None:
+    """Build and serialize (then drop) every message of a cross output, as publishing
+    would."""
+    from io import BytesIO
+    from std_msgs.msg import Header
+    from ..units import depth_m_to_mm_u16
+    from .conversions import depth_cloud_msg, image_msg
+    im, h = o.images, Header()
+    msgs = []
+    if "depth" in im:
+        msgs += [image_msg(im["depth"], "32FC1", h),
+                 image_msg(depth_m_to_mm_u16(im["depth"]), "16UC1", h)]
+        xz, yz = xn(o.geometry)
+        msgs.append(depth_cloud_msg(im["depth"], xz, yz, im.get("amplitude"), h))
+    for key, enc in (("amplitude", "32FC1"), ("confidence", "32FC1"),
+                     ("backscatter_amplitude", "32FC1"), ("backscatter_phase", "32FC1"),
+                     ("flags", "mono8")):
+        if key in im:
+            msgs.append(image_msg(im[key], enc, h))
+    for m in msgs:
+        m.serialize(BytesIO())
 
 
 def _robust_summary(core: ProcessingCore) -> str:
