@@ -9,7 +9,6 @@ from model_capture import step_depth
 from test_realistic_fog import truncated_capture
 from politof_node import cli
 from politof_node.calibration.alpha_scenes import calibrate_alpha_scenes
-from politof_node.calibration.common import CalibrationError
 from politof_node.calibration.robust import calibrate_robust
 from politof_node.calibration.scoring import (AtBoundError, WallPlane, minimize_1d,
                                               refuse_at_limit)

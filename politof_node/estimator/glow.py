@@ -32,7 +32,7 @@ phasor is returned unchanged, bit for bit.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Optional, Sequence
+from typing import Sequence
 
 import cv2
 import numpy as np

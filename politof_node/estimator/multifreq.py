@@ -285,7 +285,6 @@ class _NearFieldDescatterer(Descatterer):
         component variance of the cross frame's tap noise) on the right, an unbiased
         estimate of ``|z_T|^2``, it is the same quadratic with ``r = c^2 - |m|^2 + 2
         var_c``."""
-        B = self._buf
         mr, mi, s = cross.re, cross.im, cross.s
         ur, ui, R = self._ur, self._ui, self._R
         m2 = self._m2(cross)

@@ -130,3 +130,19 @@ class GcPauses:
             self._gc.callbacks.remove(self._cb)
         except ValueError:
             pass
+
+
+def open_timing_log(path: str, header: str):
+    """A node's per-frame timing log (CSV, appended to, line-buffered in 64 KiB), its
+    ``header`` written when the file is new; None without ``path``. A path that cannot be
+    opened is a :class:`~politof_node.config.ConfigError`, named."""
+    from ..config import ConfigError
+    if not path:
+        return None
+    try:
+        f = open(path, "a", buffering=1 << 16)
+    except OSError as e:
+        raise ConfigError(f"timing_log: cannot open {path!r}: {e}") from e
+    if f.tell() == 0:
+        f.write(header + "\n")
+    return f

@@ -117,7 +117,7 @@ from ..devices.mlx75027 import OutputMode
 from ..devices.registry import is_emulated
 from ..devices.rig import STREAMING_MODES, Acquisition, Devices, RigConfig, Shot
 from .conversions import OPTICAL_FROM_LINK_QUATERNION, camera_info_from_yaml
-from .diagnostics import ERROR, OK, WARN, GcPauses, RateMeter, start_updater
+from .diagnostics import ERROR, OK, WARN, GcPauses, RateMeter, open_timing_log, start_updater
 from .params import config_from_params
 from .taps import taps_msg
 
@@ -186,14 +186,7 @@ class DriverNode:
         self._emit_lock = threading.Lock()   # acquisition thread and capture_once service
         self.temperature = math.nan
         self._last_stamp = None
-        self._timing = None
-        if cfg.timing_log:
-            try:
-                self._timing = open(cfg.timing_log, "a", buffering=1 << 16)
-            except OSError as e:
-                raise ConfigError(f"timing_log: cannot open {cfg.timing_log!r}: {e}") from e
-            if self._timing.tell() == 0:
-                self._timing.write(TIMING_HEADER + "\n")
+        self._timing = open_timing_log(cfg.timing_log, TIMING_HEADER)
         self.pub_taps = rospy.Publisher("taps", PolarTaps, queue_size=4, tcp_nodelay=True)
         self.pub_info = rospy.Publisher("camera_info", CameraInfo, queue_size=4)
         self.pub_joint = rospy.Publisher("joint_states", JointState, queue_size=10)

@@ -148,7 +148,8 @@ import yaml
 from ..config import (ConfigError, from_dict, load_calibration, load_settings, to_dict)
 from ..config import Calibration, Settings
 from ..units import sigma_per_m_from_per_rad
-from .diagnostics import OK, WARN, Counts, GcPauses, RateMeter, Window, start_updater
+from .diagnostics import (OK, WARN, Counts, GcPauses, RateMeter, Window, open_timing_log,
+                          start_updater)
 from ..stream import IMAGE_OUTPUTS, CrossOutput, ProcessingCore, StateOutput, warm_up_frames
 
 
@@ -239,14 +240,7 @@ class ProcessingNode:
         self.last_error = ""
         self._stop = threading.Event()
         self.gc = GcPauses()
-        self._timing = None
-        if cfg.timing_log:
-            try:
-                self._timing = open(cfg.timing_log, "a", buffering=1 << 16)
-            except OSError as e:
-                raise ConfigError(f"timing_log: cannot open {cfg.timing_log!r}: {e}") from e
-            if self._timing.tell() == 0:
-                self._timing.write(TIMING_HEADER + "\n")
+        self._timing = open_timing_log(cfg.timing_log, TIMING_HEADER)
         self._frames = 0
         self._warmed_up = False          # the warm-up froze the start-up's objects
         self._pending_freeze = False

@@ -3,11 +3,9 @@ publishing depth while the stage turns (sweep mode, frames with interpolated ang
 while the stage is unplugged (continuous mode: the last state, then plain depth flagged not
 descattered once it is older than max_state_age_s), and reports each degraded mode with its
 age on /diagnostics; the stage re-homes after the replug without a node restart."""
-import math
 import time
 
 import numpy as np
-import pytest
 import rospy
 from diagnostic_msgs.msg import DiagnosticArray
 from sensor_msgs.msg import Image
