@@ -127,6 +127,7 @@ class Backscatter:
 DETECTION_FALSE_ALARM = 1e-5
 
 
+@functools.lru_cache(maxsize=8)
 def _chi2_isf(p: float, dof: int) -> float:
     """The point of chi2 with ``dof`` degrees of freedom exceeded with probability ``p``."""
     from scipy.stats import chi2
