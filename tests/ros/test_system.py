@@ -71,9 +71,24 @@ def _node_pid(master, name):
     return xmlrpc.client.ServerProxy(uri).getPid("/probe")[2]
 
 
+def _cross_at_rest(c, n: int, timeout: float):
+    """The first ``n`` depth images whose taps were captured at cross with the stage at rest
+    (``classify`` of the taps message, not ``moving``): the core's captures are at rest, and
+    a frame taken during a move scores up to 1.15x a cross frame (bench_angle)."""
+    from politof_node.ros.taps import classify
+    deadline = time.monotonic() + timeout
+    while True:
+        rest = {m.header.stamp.to_nsec() for m in c["taps"].wait(0, 0)
+                if not m.moving and classify(m) == "cross"}
+        frames = [m for m in c["depth"].wait(0, 0) if m.header.stamp.to_nsec() in rest][:n]
+        if len(frames) >= n or time.monotonic() > deadline:
+            return frames
+        time.sleep(0.5)
+
+
 def test_depth_accuracy_matches_core_evaluation(system):
     c = system["c"]
-    frames = c["depth"].wait(6, 60)[:6]
+    frames = _cross_at_rest(c, 6, 90)
     assert len(frames) == 6
     world = World.from_params(scene=SCENE, fog=FOG, width=W, height=H, seed=0)
     gt = world.depth_gt
